@@ -1,0 +1,374 @@
+"""Phase 1: a polynomial barrier B for the safe control set [p - gamma, p + gamma].
+
+The conditions (docs/CERTIFICATE.md has the exact identities):
+  B >= eps on Theta;  B <= -eps on every unsafe piece (within Psi);
+  L_v - lambda_v B >= eps on the Lie region for every vertex v of (e, delta0, delta1),
+where L_v = grad B . (F0 + delta0 + (F1 + delta1)(p + e)), e = +-gamma and delta the Taylor
+remainder bounds. The product lambda_v * B is bilinear, so the search alternates (no BMI
+solver): with lambda fixed, B is an SOS program (maximize a common margin t); with B fixed,
+lambda and gamma are (maximize gamma at margin t_min). Everything numerical happens in scaled
+coordinates y = (x - c) / s where the Lie region is about [-1, 1]^n; the final exact proof is
+mapped back to x exactly (substitution and Gram congruence).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import cvxpy as cp
+import flint
+import numpy as np
+
+from . import exact as X
+from . import polynomial as P
+from .errors import CertsymError
+from .sos import FixedPoly, LinPoly, SOSProgram, encode_monomials, solve
+from .system import System
+from .taylor import affine_in_control, taylor_model
+
+T_MIN = 1e-4          # the margin the level-set condition keeps while gamma grows
+
+
+def even_ceil(d: int) -> int:
+    return d + (d % 2)
+
+
+def even_floor(d: int) -> int:
+    return max(0, d - (d % 2))
+
+
+@dataclass
+class DynamicsModel:
+    """f_i(x, u) in F0 + R0 + (F1 + R1) u on `box`, in x coordinates (exact)."""
+    state: str
+    F0: object
+    R0: tuple[Fraction, Fraction]
+    F1: object
+    R1: tuple[Fraction, Fraction]
+    box: list[tuple[Fraction, Fraction]]
+
+
+@dataclass
+class Vertex:
+    e_sign: int                        # e = e_sign * gamma
+    delta0: tuple[Fraction, ...]       # x units
+    delta1: tuple[Fraction, ...]
+
+
+@dataclass
+class BarrierProblem:
+    system: System
+    p: object                          # flint poly in x
+    models: list[DynamicsModel]
+    center: list[Fraction]
+    scale: list[Fraction]
+    deg_B: int
+    # y-coordinate data (exact)
+    F0y: list = field(default_factory=list)
+    F1y: list = field(default_factory=list)
+    py: object = None
+    theta: tuple = ((), ())
+    pieces: list = field(default_factory=list)
+    lie: tuple = ((), ())
+    vertices: list[Vertex] = field(default_factory=list)
+    theta_center_y: list[float] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return self.system.n
+
+
+def build_models(system: System, degree: int) -> list[DynamicsModel]:
+    box = system.lie_bounding_box()
+    models = []
+    for name, f in zip(system.states, system.dynamics):
+        f0, f1 = affine_in_control(f, system.u)
+        parts = []
+        for part in (f0, f1):
+            terms, rem = taylor_model(part, system.xs, box, degree) if box is not None else \
+                (_poly_terms_or_fail(part, system), (Fraction(0), Fraction(0)))
+            parts.append((P.from_terms(terms, system.n), rem))
+        models.append(DynamicsModel(name, parts[0][0], parts[0][1], parts[1][0], parts[1][1],
+                                    box if box is not None else []))
+    return models
+
+
+def _poly_terms_or_fail(expr, system):
+    poly = P.from_sympy(expr, system.xs, f"{system.name}: dynamics term {expr}")
+    return P.to_terms(poly)
+
+
+def _scaling(system: System) -> tuple[list[Fraction], list[Fraction]]:
+    box = system.lie_bounding_box() or system.domain.bounding_box()
+    center, scale = [], []
+    for lo, hi in box:
+        c = (lo + hi) / 2
+        s = (hi - lo) / 2
+        # simple numbers keep the exact certificate small
+        c = Fraction(round(c * 64), 64)
+        s = Fraction(max(1, round(s * 16)), 16) if s > 0 else Fraction(1)
+        center.append(c)
+        scale.append(s)
+    return center, scale
+
+
+def make_problem(system: System, p, deg_B: int, taylor_degree: int = 5) -> BarrierProblem:
+    models = build_models(system, taylor_degree)
+    center, scale = _scaling(system)
+    prob = BarrierProblem(system, p, models, center, scale, deg_B)
+    n = system.n
+    sub = lambda poly: P.affine_substitution(poly, center, scale)
+    prob.F0y = [sub(m.F0) / P.fmpq_of(s) for m, s in zip(models, scale)]
+    prob.F1y = [sub(m.F1) / P.fmpq_of(s) for m, s in zip(models, scale)]
+    prob.py = sub(p)
+    xs = system.xs
+
+    def exact_list(exprs, where):
+        return [sub(P.from_sympy(g, xs, where)) for g in exprs]
+
+    th_i, th_e = system.initial.constraints(xs)
+    prob.theta = (exact_list(th_i, "initial set"), exact_list(th_e, "initial set"))
+    dom_i, dom_e = system.domain.constraints(xs)
+    dom_i, dom_e = exact_list(dom_i, "domain"), exact_list(dom_e, "domain")
+    prob.pieces = []
+    for ineqs, eqs in system.unsafe_pieces():
+        prob.pieces.append((exact_list(ineqs, "unsafe set") + dom_i,
+                            exact_list(eqs, "unsafe set") + dom_e))
+    lie_i, lie_e = system.lie_region()
+    prob.lie = (exact_list(lie_i, "Lie region"), exact_list(lie_e, "Lie region"))
+    choices0 = [sorted({m.R0[0], m.R0[1]}) for m in models]
+    choices1 = [sorted({m.R1[0], m.R1[1]}) for m in models]
+    for e_sign in (-1, 1):
+        for d0 in itertools.product(*choices0):
+            for d1 in itertools.product(*choices1):
+                prob.vertices.append(Vertex(e_sign, tuple(d0), tuple(d1)))
+    tb = system.initial.bounding_box()
+    tc = [(a + b) / 2 for a, b in tb]
+    prob.theta_center_y = [float((c - cc) / s) for c, cc, s in zip(tc, center, scale)]
+    return prob
+
+
+# ---------------------------------------------------------------------------------------
+# numerical search
+
+def _fixed(poly, n) -> FixedPoly:
+    return FixedPoly.from_floats(P.to_floats(poly), n)
+
+
+class Search:
+    """Alternating SOS search for (B, lambda, gamma); every solve is a hint."""
+
+    def __init__(self, prob: BarrierProblem, log=print):
+        self.prob = prob
+        self.n = prob.n
+        self.log = log
+        n = self.n
+        self.B_basis = P.monomials(n, prob.deg_B)
+        self.B_codes = encode_monomials(self.B_basis, n)
+        g_deg = max(max(P.total_degree(F0), P.total_degree(F1) + P.total_degree(prob.py), 0)
+                    for F0, F1 in zip(prob.F0y, prob.F1y))
+        g_deg = max(g_deg, max(P.total_degree(F1) for F1 in prob.F1y))
+        self.D_lie = even_ceil(max(prob.deg_B - 1 + g_deg, prob.deg_B))
+        self.deg_lambda = self.D_lie - prob.deg_B
+        self.D_set = even_ceil(prob.deg_B)
+        self.solves = 0
+
+    # --- pieces of LinPolys
+    def _sos_side(self, prog: SOSProgram, ineqs, eqs, D):
+        """sum_j sigma_j g_j + sum_k mu_k h_k + z^T Q z, with fresh variables."""
+        n = self.n
+        total = LinPoly()
+        for g in ineqs:
+            d = even_floor(D - P.total_degree(g))
+            basis = encode_monomials(P.monomials(n, d // 2), n)
+            _, s = prog.gram(basis)
+            total = total + s.times(_fixed(g, n))
+        for h in eqs:
+            d = D - P.total_degree(h)
+            if d < 0:
+                continue
+            _, mu = prog.free(encode_monomials(P.monomials(n, d), n))
+            total = total + mu.times(_fixed(h, n))
+        _, q = prog.gram(encode_monomials(P.monomials(n, D // 2), n))
+        return total + q
+
+    def _G(self, v: Vertex, gamma: float):
+        """Per state: the fixed polynomial F0 + d0 + (F1 + d1)(p + e) in y coordinates."""
+        n, prob = self.n, self.prob
+        out = []
+        for i in range(n):
+            s = P.fmpq_of(prob.scale[i])
+            F1 = prob.F1y[i] + P.fmpq_of(v.delta1[i]) / s
+            g = prob.F0y[i] + P.fmpq_of(v.delta0[i]) / s + F1 * prob.py
+            gf = _fixed(g, n)
+            f1 = _fixed(F1, n)
+            out.append((gf, f1))
+        return out
+
+    def _grad_B_var(self, col_offset_block):
+        """d(B)/dy_i as LinPolys for B = sum b_k m_k (b the block)."""
+        grads = []
+        for i in range(self.n):
+            codes, cols, vals = [], [], []
+            for k, e in enumerate(self.B_basis):
+                if e[i] > 0:
+                    f = list(e)
+                    f[i] -= 1
+                    codes.append(encode_monomials([f], self.n)[0])
+                    cols.append(col_offset_block.offset + k)
+                    vals.append(e[i])
+            grads.append(LinPoly(codes, cols, vals))
+        return grads
+
+    def step_B(self, lambdas: list[FixedPoly], gamma: float):
+        """lambda fixed: maximize min(t_sets, t_lie) over B (normalized B(theta_c) = 1).
+
+        Returns (B, t_sets, t_lie): the margins of the set claims and of the Lie claims.
+        """
+        prob, n = self.prob, self.n
+        prog = SOSProgram(n)
+        bblock, Bl = prog.free(self.B_codes)
+        sblock, ts = prog.scalar()
+        lblock, tl = prog.scalar()
+        prog.identity(Bl - ts - self._sos_side(prog, *prob.theta, self.D_set))
+        for ineqs, eqs in prob.pieces:
+            prog.identity(-Bl - ts - self._sos_side(prog, ineqs, eqs, self.D_set))
+        grads = self._grad_B_var(bblock)
+        for v, lam in zip(prob.vertices, lambdas):
+            L = LinPoly()
+            for gi, (gf, f1) in zip(grads, self._G(v, gamma)):
+                L = L + gi.times(gf) + gi.times(f1).scale(v.e_sign * gamma)
+            prog.identity(L - Bl.times(lam) - tl - self._sos_side(prog, *prob.lie, self.D_lie))
+        b = bblock.var
+        t = cp.Variable()
+        mono = np.array([np.prod(np.power(prob.theta_center_y, e)) for e in self.B_basis])
+        extra = [mono @ b == 1, t <= sblock.var[0], t <= lblock.var[0], sblock.var <= 1,
+                 lblock.var <= 1, cp.norm(b, "inf") <= 1e3]
+        base = prog.problem(cp.Maximize(t))
+        problem = cp.Problem(base.objective, base.constraints + extra)
+        self.solves += 1
+        if not solve(problem, "B step", accept_inaccurate=True):
+            return None, -np.inf, -np.inf
+        B = {e: float(c) for e, c in zip(self.B_basis, b.value)}
+        return B, float(sblock.var.value[0]), float(lblock.var.value[0])
+
+    def _B_fixed(self, B: dict):
+        return FixedPoly.from_floats(B, self.n)
+
+    def _grad_B_fixed(self, B: dict):
+        grads = []
+        for i in range(self.n):
+            terms = {}
+            for e, c in B.items():
+                if e[i] > 0:
+                    f = list(e)
+                    f[i] -= 1
+                    terms[tuple(f)] = terms.get(tuple(f), 0.0) + e[i] * c
+            grads.append(FixedPoly.from_floats(terms, self.n))
+        return grads
+
+    def step_lambda(self, B: dict, gamma: float | None, t_fixed: float | None):
+        """B fixed: either maximize t at fixed gamma, or maximize gamma at margin t_fixed."""
+        prob, n = self.prob, self.n
+        prog = SOSProgram(n)
+        Bf = self._B_fixed(B)
+        grads = self._grad_B_fixed(B)
+        lam_codes = encode_monomials(P.monomials(n, self.deg_lambda), n)
+        if gamma is None:
+            gblock, gl = prog.scalar()
+        tblock, tl = prog.scalar()
+        lam_blocks = []
+        for v in prob.vertices:
+            lblock, ll = prog.free(lam_codes)
+            lam_blocks.append(lblock)
+            c0, c1 = FixedPoly(np.zeros(0, np.int64), np.zeros(0)), None
+            base = LinPoly()
+            slope = LinPoly()
+            for gi, (gf, f1) in zip(grads, self._G(v, 0.0)):
+                base = base + LinPoly.constant(_mul(gi, gf))
+                slope = slope + LinPoly.constant(_mul(gi, f1))
+            if gamma is None:
+                gslope = LinPoly(slope.const.codes, np.full(slope.const.codes.size,
+                                 gblock.offset), slope.const.vals * v.e_sign)
+                L = base + gslope
+            else:
+                L = base + slope.scale(v.e_sign * gamma)
+            prog.identity(L - ll.times(Bf) - tl - self._sos_side(prog, *prob.lie, self.D_lie))
+        extra = [tblock.var <= 1]
+        if gamma is None:
+            extra += [tblock.var == t_fixed, gblock.var >= 0]
+            objective = cp.Maximize(gblock.var[0])
+        else:
+            objective = cp.Maximize(tblock.var[0])
+        base_problem = prog.problem(objective)
+        problem = cp.Problem(objective, base_problem.constraints + extra)
+        self.solves += 1
+        if not solve(problem, "lambda step", accept_inaccurate=True):
+            return None, None, -np.inf
+        lambdas = [FixedPoly(lam_codes.copy(), np.array(bl.var.value, float)) for bl in lam_blocks]
+        g = float(gblock.var.value[0]) if gamma is None else gamma
+        return lambdas, g, float(tblock.var.value[0])
+
+    def run(self, max_rounds: int = 12, gamma_rounds: int = 8):
+        """Candidates (B, gamma), best gamma first: feasibility at gamma = 0 by alternation,
+        then gamma grown by coordinate ascent. Each is only a hint for the exact stage."""
+        best = None
+        for c0 in (-1.0, -0.1, 0.0, 0.1):
+            lam = [FixedPoly(np.zeros(1, np.int64), np.array([c0]))] * len(self.prob.vertices)
+            B, ts, tl = self.step_B(lam, 0.0)
+            self.log(f"  init lambda = {c0:+.1f}: margins sets {ts:.3g}, level set {tl:.3g}")
+            if B is not None and (best is None or min(ts, tl) > min(best[1], best[2])):
+                best = (B, ts, tl, lam)
+            if min(ts, tl) > T_MIN:
+                break
+        if best is None:
+            raise CertsymError("barrier search: every initial SOS program failed "
+                               f"(deg B = {self.prob.deg_B}); the problem may be infeasible")
+        B, ts, tl, lambdas = best
+        rounds = 0
+        while min(ts, tl) <= T_MIN and rounds < max_rounds:
+            rounds += 1
+            if ts > T_MIN:
+                lam_new, _, tl_new = self.step_lambda(B, 0.0, None)
+                if lam_new is not None and tl_new > tl:
+                    lambdas, tl = lam_new, tl_new
+                    self.log(f"  round {rounds}: lambda step, level-set margin {tl:.3g}")
+                if tl > T_MIN:
+                    break
+            B_new, ts_new, tl_new = self.step_B(lambdas, 0.0)
+            if B_new is None or min(ts_new, tl_new) <= min(ts, tl) + 1e-7:
+                self.log(f"  round {rounds}: B step stalled (margins {ts_new:.3g}, {tl_new:.3g})")
+                break
+            B, ts, tl = B_new, ts_new, tl_new
+            self.log(f"  round {rounds}: B step, margins sets {ts:.3g}, level set {tl:.3g}")
+        if min(ts, tl) <= T_MIN:
+            raise CertsymError(
+                f"no barrier of degree {self.prob.deg_B} found even for gamma = 0: the "
+                f"alternation stalled with margins {ts:.3g} (Theta/X_u) and {tl:.3g} (level set) "
+                f"after {rounds} rounds")
+        candidates = [(B, 0.0)]
+        for r in range(gamma_rounds):
+            lam_new, g, _ = self.step_lambda(B, None, T_MIN)
+            if lam_new is None:
+                break
+            self.log(f"  gamma round {r + 1}: gamma = {g:.4g}")
+            grew = g > candidates[-1][1] * (1 + 1e-3) + 1e-9
+            candidates.append((B, g))
+            if not grew:
+                break
+            B_new, ts, tl = self.step_B(lam_new, 0.995 * g)
+            if B_new is None or min(ts, tl) <= T_MIN:
+                break
+            B = B_new
+            candidates.append((B, 0.995 * g))
+        return sorted(candidates, key=lambda c: -c[1])
+
+
+def _mul(a: FixedPoly, b: FixedPoly) -> FixedPoly:
+    if a.codes.size == 0 or b.codes.size == 0:
+        return FixedPoly(np.zeros(0, np.int64), np.zeros(0))
+    return FixedPoly((a.codes[:, None] + b.codes[None, :]).ravel(),
+                     (a.vals[:, None] * b.vals[None, :]).ravel())
