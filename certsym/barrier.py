@@ -24,7 +24,7 @@ import numpy as np
 
 from . import exact as X
 from . import polynomial as P
-from .errors import CertsymError
+from .errors import CertsymError, NotCertified
 from .sos import FixedPoly, LinPoly, SOSProgram, encode_monomials, solve
 from .system import System
 from .taylor import affine_in_control, taylor_model
@@ -297,7 +297,7 @@ class Search:
             else:
                 L = base + slope.scale(v.e_sign * gamma)
             prog.identity(L - ll.times(Bf) - tl - self._sos_side(prog, *prob.lie, self.D_lie))
-        extra = [tblock.var <= 1]
+        extra = [tblock.var <= 1e3]
         if gamma is None:
             extra += [tblock.var == t_fixed, gblock.var >= 0]
             objective = cp.Maximize(gblock.var[0])
@@ -325,19 +325,18 @@ class Search:
             if min(ts, tl) > T_MIN:
                 break
         if best is None:
-            raise CertsymError("barrier search: every initial SOS program failed "
+            raise NotCertified("barrier search: every initial SOS program failed "
                                f"(deg B = {self.prob.deg_B}); the problem may be infeasible")
         B, ts, tl, lambdas = best
         rounds = 0
         while min(ts, tl) <= T_MIN and rounds < max_rounds:
             rounds += 1
-            if ts > T_MIN:
-                lam_new, _, tl_new = self.step_lambda(B, 0.0, None)
-                if lam_new is not None and tl_new > tl:
-                    lambdas, tl = lam_new, tl_new
-                    self.log(f"  round {rounds}: lambda step, level-set margin {tl:.3g}")
-                if tl > T_MIN:
-                    break
+            lam_new, _, tl_new = self.step_lambda(B, 0.0, None)
+            if lam_new is not None and tl_new > tl:
+                lambdas, tl = lam_new, tl_new
+                self.log(f"  round {rounds}: lambda step, level-set margin {tl:.3g}")
+            if min(ts, tl) > T_MIN:
+                break
             B_new, ts_new, tl_new = self.step_B(lambdas, 0.0)
             if B_new is None or min(ts_new, tl_new) <= min(ts, tl) + 1e-7:
                 self.log(f"  round {rounds}: B step stalled (margins {ts_new:.3g}, {tl_new:.3g})")
@@ -345,7 +344,7 @@ class Search:
             B, ts, tl = B_new, ts_new, tl_new
             self.log(f"  round {rounds}: B step, margins sets {ts:.3g}, level set {tl:.3g}")
         if min(ts, tl) <= T_MIN:
-            raise CertsymError(
+            raise NotCertified(
                 f"no barrier of degree {self.prob.deg_B} found even for gamma = 0: the "
                 f"alternation stalled with margins {ts:.3g} (Theta/X_u) and {tl:.3g} (level set) "
                 f"after {rounds} rounds")

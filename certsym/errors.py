@@ -3,3 +3,7 @@
 
 class CertsymError(Exception):
     """Bad input or an impossible request; the CLI prints the message and exits non-zero."""
+
+
+class NotCertified(CertsymError):
+    """The input is fine but no certificate was found (infeasible at this degree, ...)."""

@@ -14,7 +14,7 @@ from . import exact as X
 from . import polynomial as P
 from .barrier import T_MIN, Search, even_ceil, make_problem
 from .controller import BNN
-from .errors import CertsymError
+from .errors import CertsymError, NotCertified
 from .proof import claim_json, prove_sos, to_x
 from .system import System, fraction_str
 
@@ -86,7 +86,7 @@ def certify_barrier(system: System, bnn: BNN, deg_p: int = 2, deg_B: int = 2,
             failures.append(f"gamma {float(gamma_q):.4g}: {exc}")
             log(f"  candidate gamma = {float(gamma_q):.5g} not certified: {exc}")
     else:
-        raise CertsymError(f"{system.name}: no candidate barrier could be certified exactly "
+        raise NotCertified(f"{system.name}: no candidate barrier could be certified exactly "
                            f"(deg B = {deg_B}); first failure: {failures[0]}")
     gamma = float(gamma_q)
     log(f"  certified gamma = {gamma:.5g} exactly")

@@ -180,7 +180,7 @@ def taylor_model(
     with _arb_settings(degree + _EXTRA_ORDERS + _LOCAL_ORDER + 8):
         models = _Models(qbox, degree)
         tm = models.truncate(_Builder(models, states).build(expr))
-    poly, rem = _uncentre(tm.poly, [m for m in models.mids]), tm.rem
+    poly, rem = _uncentre(tm.poly, models.mids), tm.rem
     poly, rem = _shorten_coefficients(poly, rem, qbox)
     lo, hi = _round_outward(rem)
     return (

@@ -1,0 +1,134 @@
+"""The certsym command line.
+
+  certsym barrier SYSTEM.toml [--deg-p N] [--deg-b N] [--fit M] [-o FILE]   phase 1
+  certsym check [--json] FILE [--system SYSTEM.toml]                         re-check
+  certsym falsify SYSTEM.toml                                                simulate
+
+Exit codes: 0 success / ACCEPT, 1 REJECT, 2 bad input, 3 not certified.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import certificate
+from .errors import CertsymError, NotCertified
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _load(system_path):
+    from .controller import BNN
+    from .system import load_system
+    system = load_system(system_path)
+    bnn = BNN.load(system.weights_path, system.n)
+    return system, bnn
+
+
+def default_output(system_name: str) -> Path:
+    return Path("certificates") / f"{system_name}.json"
+
+
+def cmd_barrier(args) -> int:
+    from . import checker
+    from .pipeline import certify_barrier
+    system, bnn = _load(args.system)
+    deg_p = args.deg_p if args.deg_p is not None else int(system.paper.get("deg_p", 2))
+    deg_b = args.deg_b if args.deg_b is not None else int(system.paper.get("deg_B", 2))
+    _log(f"certsym barrier {system.name}: deg p = {deg_p}, deg B = {deg_b}, fit = {args.fit}")
+    t0 = time.time()
+    cert = certify_barrier(system, bnn, deg_p=deg_p, deg_B=deg_b, fit=args.fit,
+                           taylor_degree=args.taylor_degree, seed=args.seed, log=_log)
+    verdict = checker.check_certificate(cert, str(system.source_path))
+    if verdict["verdict"] != "ACCEPT":
+        raise NotCertified(f"{system.name}: the generated certificate fails its own check "
+                           f"({'; '.join(verdict['reasons'][:3])}); nothing written")
+    out = Path(args.output) if args.output else default_output(system.name)
+    certificate.write(cert, out)
+    print(f"{system.name}: gamma = {cert['barrier']['gamma']} "
+          f"(~{float(eval_fraction(cert['barrier']['gamma'])):.4g}), deg B = {deg_b}, "
+          f"{len(cert['barrier']['claims'])} exact SOS claims, checked ACCEPT, "
+          f"{time.time() - t0:.1f} s -> {out}")
+    return 0
+
+
+def eval_fraction(text: str):
+    from fractions import Fraction
+    return Fraction(text)
+
+
+def cmd_check(args) -> int:
+    from . import checker
+    argv = [args.file] + (["--system", args.system] if args.system else []) + \
+        (["--json"] if args.json else [])
+    return checker.main(argv)
+
+
+def cmd_falsify(args) -> int:
+    from .simulate import find_unsafe_trajectory
+    system, bnn = _load(args.system)
+    rng = np.random.default_rng(args.seed)
+    hit = find_unsafe_trajectory(system, lambda t, x: bnn.forward(x[None])[0], rng,
+                                 k=args.samples, t_final=args.time)
+    if hit is None:
+        print(f"{system.name}: no sampled trajectory of the mean network from Theta reached X_u "
+              f"({args.samples} starts, t <= {args.time}); this is testing, not a proof")
+        return 0
+    x0, x_hit = hit
+    print(f"{system.name}: the mean network's closed loop from {np.round(x0, 6).tolist()} "
+          f"reaches X_u at {np.round(x_hit, 6).tolist()} (float simulation)")
+    return 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="certsym", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("barrier", help="phase 1: barrier certificate for p +- gamma")
+    b.add_argument("system")
+    b.add_argument("--deg-p", type=int, default=None, help="degree of p (default: the paper's)")
+    b.add_argument("--deg-b", type=int, default=None, help="degree of B (default: the paper's)")
+    b.add_argument("--fit", default="region", choices=["region", "trajectories", "mixed", "minimax"],
+                   help="where p is fitted to the mean network (default: region)")
+    b.add_argument("--taylor-degree", type=int, default=5)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("-o", "--output", default=None, help="default: certificates/NAME.json")
+    b.set_defaults(func=cmd_barrier)
+    c = sub.add_parser("check", help="re-check a certificate with the independent checker")
+    c.add_argument("file")
+    c.add_argument("--system", default=None, help="also confirm it speaks of this system file")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=cmd_check)
+    f = sub.add_parser("falsify", help="simulate the mean network from Theta, look for X_u")
+    f.add_argument("system")
+    f.add_argument("--samples", type=int, default=200)
+    f.add_argument("--time", type=float, default=10.0)
+    f.add_argument("--seed", type=int, default=0)
+    f.set_defaults(func=cmd_falsify)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except NotCertified as exc:
+        print(f"certsym: not certified: {exc}", file=sys.stderr)
+        return 3
+    except CertsymError as exc:
+        print(f"certsym: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("certsym: interrupted; nothing written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
