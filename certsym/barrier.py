@@ -297,12 +297,15 @@ class Search:
             else:
                 L = base + slope.scale(v.e_sign * gamma)
             prog.identity(L - ll.times(Bf) - tl - self._sos_side(prog, *prob.lie, self.D_lie))
-        extra = [tblock.var <= 1e3]
+        extra = [tblock.var <= 1]
+        # a small penalty keeps lambda moderate: an extreme lambda leaves the next B step
+        # ill-conditioned
+        penalty = 1e-5 * sum(cp.norm(bl.var, 1) for bl in lam_blocks)
         if gamma is None:
             extra += [tblock.var == t_fixed, gblock.var >= 0]
-            objective = cp.Maximize(gblock.var[0])
+            objective = cp.Maximize(gblock.var[0] - penalty)
         else:
-            objective = cp.Maximize(tblock.var[0])
+            objective = cp.Maximize(tblock.var[0] - penalty)
         base_problem = prog.problem(objective)
         problem = cp.Problem(objective, base_problem.constraints + extra)
         self.solves += 1
