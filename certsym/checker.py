@@ -35,11 +35,14 @@ from __future__ import annotations
 
 import argparse
 import ast
+import collections
+import functools
 import hashlib
 import itertools
 import json
 import keyword
 import math
+import operator
 import os
 import re
 import sys
@@ -53,10 +56,12 @@ import sympy
 from mpmath import iv, libmp
 
 BOX_BUDGET = 200_000  # boxes one remainder claim may use before it is rejected
+BFS_BOXES = 4096  # of which the first are taken breadth first
 MAX_EXPONENT = 10_000  # largest exponent accepted in a POLY, a GRAM basis or an expression
 FUNCS = {"sin": sympy.sin, "cos": sympy.cos, "tan": sympy.tan, "exp": sympy.exp, "sqrt": sympy.sqrt}
 IV_FUNCS = {sympy.sin: iv.sin, sympy.cos: iv.cos, sympy.tan: iv.tan, sympy.exp: iv.exp}
 REGION_KINDS = ("box", "ball", "outside_box", "polys")
+RESERVED = set(FUNCS) | {"pi", "Integer", "Rational", "Float", "Symbol", "Function", "Lambda"}  # sympify's own
 
 
 class Malformed(Exception):
@@ -71,16 +76,16 @@ _RAT = re.compile(r"[+-]?[0-9]+(/[0-9]+)?")
 def rat(v, what: str) -> Fraction:
     """An exact rational written as a string: "3", "-3/8" (no floats, no decimals)."""
     if not isinstance(v, str) or not _RAT.fullmatch(v):
-        raise Malformed(f"{what}: expected a rational string like \"-3/8\", got {v!r}")
+        raise Malformed(f"{what}: expected a rational string like \"-3/8\", got {v!r:.80}")
     try:
         return Fraction(v)
     except (ZeroDivisionError, ValueError) as exc:
         raise Malformed(f"{what}: bad rational {v!r} ({exc})") from None
 
 
-def integer(v, what: str, lo: int = 0, hi: int | None = None) -> int:
-    if type(v) is not int or v < lo or (hi is not None and v > hi):
-        raise Malformed(f"{what}: expected an integer in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
+def integer(v, what: str, lo: int = 0, hi: float = math.inf) -> int:
+    if type(v) is not int or not lo <= v <= hi:
+        raise Malformed(f"{what}: expected an integer in [{lo}, {hi}], got {v!r:.80}")
     return v
 
 
@@ -106,10 +111,6 @@ def interval(v, what: str) -> tuple[Fraction, Fraction]:
     return lo, hi
 
 
-def fmt(q: Fraction) -> str:
-    return str(q)
-
-
 # ----------------------------------------------------------------------------- expressions
 
 def _check_ast(node, names: set, what: str, exponent: bool = False) -> None:
@@ -117,7 +118,9 @@ def _check_ast(node, names: set, what: str, exponent: bool = False) -> None:
     if isinstance(node, ast.Constant) and type(node.value) in (int, float):
         if exponent and abs(node.value) > MAX_EXPONENT:
             raise Malformed(f"{what}: exponent {node.value} too large")
-    elif isinstance(node, ast.Name) and not exponent:
+    elif isinstance(node, ast.Name):
+        if exponent:
+            raise Malformed(f"{what}: exponents must be numbers, got {node.id!r}")
         if node.id not in names:
             raise Malformed(f"{what}: unknown name {node.id!r}")
     elif isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
@@ -182,9 +185,12 @@ def poly_terms(e, syms: list, what: str) -> dict:
     return {m: Fraction(int(c.p), int(c.q)) for m, c in P.terms() if c != 0}
 
 
+def Q_(q: Fraction):
+    return sympy.Rational(q.numerator, q.denominator)
+
+
 def terms_to_expr(terms: dict, syms: list):
-    return sympy.Add(*[sympy.Rational(c.numerator, c.denominator) * sympy.Mul(*[s**k for s, k in zip(syms, m)])
-                       for m, c in terms.items()])
+    return sympy.Add(*[Q_(c) * sympy.Mul(*[s**k for s, k in zip(syms, m)]) for m, c in terms.items()])
 
 
 # ----------------------------------------------------------------------------- intervals
@@ -209,38 +215,27 @@ def iv_compile(e, index: dict):
         g, a = IV_FUNCS[type(e)], iv_compile(e.args[0], index)
         return lambda X: g(a(X))
     if isinstance(e, (sympy.Add, sympy.Mul)):
+        op = operator.add if isinstance(e, sympy.Add) else operator.mul
         fs = [iv_compile(a, index) for a in e.args]
-        if isinstance(e, sympy.Add):
-            return lambda X: sum((f(X) for f in fs[1:]), fs[0](X))
-        def mul(X):
-            r = fs[0](X)
-            for f in fs[1:]:
-                r = r * f(X)
-            return r
-        return mul
+        return lambda X: functools.reduce(op, (f(X) for f in fs[1:]), fs[0](X))
     if isinstance(e, sympy.Pow) and e.exp.is_Rational and e.exp.q in (1, 2):
         b, k = iv_compile(e.base, index), int(e.exp.p)
-        if e.exp.q == 1:
-            return lambda X: b(X) ** k
-        return lambda X: iv.sqrt(b(X)) ** k
+        return (lambda X: b(X) ** k) if e.exp.q == 1 else (lambda X: iv.sqrt(b(X)) ** k)
     raise Malformed(f"cannot evaluate {e} in interval arithmetic")
 
 
-def _frac(t) -> Fraction | None:
-    """The exact value of a raw mpf tuple, None for +-inf and nan."""
-    if t in (libmp.finf, libmp.fninf, libmp.fnan):
-        return None
-    p, q = libmp.to_rational(t)
-    return Fraction(p, q)
+def _ends(x) -> list:
+    """The exact end points of an interval as Fractions, None for +-inf and nan."""
+    return [None if t in (libmp.finf, libmp.fninf, libmp.fnan) else Fraction(*libmp.to_rational(t)) for t in x._mpi_]
 
 
 def _inside(x, lo: Fraction, hi: Fraction) -> bool:
-    a, b = (_frac(t) for t in x._mpi_)
+    a, b = _ends(x)
     return a is not None and b is not None and lo <= a and b <= hi
 
 
 def _outside(x, lo: Fraction, hi: Fraction) -> bool:
-    a, b = (_frac(t) for t in x._mpi_)
+    a, b = _ends(x)
     return (a is not None and a > hi) or (b is not None and b < lo)
 
 
@@ -257,7 +252,7 @@ def constant_sign(e) -> int | None:
                 x = iv_compile(e, {})([])
             except (ArithmeticError, ValueError):
                 continue
-            a, b = (_frac(t) for t in x._mpi_)
+            a, b = _ends(x)
             if a is not None and a > 0:
                 return 1
             if b is not None and b < 0:
@@ -270,7 +265,8 @@ def constant_sign(e) -> int | None:
 def verify_range(e, syms: list, box, lo: Fraction, hi: Fraction, budget: int = BOX_BUDGET) -> str | None:
     """Prove lo <= e(x) <= hi for all x in box (rational bounds); None if proven, else why not.
 
-    Recursive bisection (depth first) of the widest coordinate e depends on. A box is done
+    Bisection of the widest coordinate e depends on, breadth first for the first BFS_BOXES
+    boxes (to meet counterexamples early), then depth first (to reach thin boxes). A box is done
     when the natural interval extension e(X) or the mean-value form
     e(m) + sum_i de/dx_i(X) * (X_i - m_i) lies in [lo, hi] (mpmath.iv, outward rounded,
     53 bits). A point enclosure e(m) outside [lo, hi] is a counterexample."""
@@ -282,14 +278,14 @@ def verify_range(e, syms: list, box, lo: Fraction, hi: Fraction, budget: int = B
         with mpmath.workprec(53):
             f = iv_compile(e, index)
             grads = [(i, iv_compile(sympy.diff(e, syms[i]), index)) for i in used]
-            stack = [[(mpmath.mp.make_mpf(_iv_rat(a)._mpi_[0]), mpmath.mp.make_mpf(_iv_rat(b)._mpi_[1]))
-                      for a, b in box]]
+            end = lambda q, j: mpmath.mp.make_mpf(_iv_rat(q)._mpi_[j])  # noqa: E731  (outward)
+            queue = collections.deque([[(end(a, 0), end(b, 1)) for a, b in box]])
             count = 0
-            while stack:
+            while queue:
                 count += 1
                 if count > budget:
                     return f"not proven within {budget} boxes"
-                B = stack.pop()
+                B = queue.popleft() if count <= BFS_BOXES else queue.pop()
                 X = [iv.mpf([a, b]) for a, b in B]
                 mid = [(a + b) / 2 for a, b in B]
                 M = [iv.mpf(m) if i in used else X[i] for i, m in enumerate(mid)]
@@ -313,8 +309,8 @@ def verify_range(e, syms: list, box, lo: Fraction, hi: Fraction, budget: int = B
                 m = mid[k]
                 if not a < m < b:
                     return f"cannot enclose near {where()}"
-                stack.append(B[:k] + [(a, m)] + B[k + 1:])
-                stack.append(B[:k] + [(m, b)] + B[k + 1:])
+                queue.append(B[:k] + [(a, m)] + B[k + 1:])
+                queue.append(B[:k] + [(m, b)] + B[k + 1:])
             return None
     finally:
         iv.prec = old_iv
@@ -364,10 +360,12 @@ def is_psd(Q) -> bool:
 # ----------------------------------------------------------------------------- polynomials
 
 class Space:
-    """Exact polynomials in the n states, as python-flint fmpq_mpoly."""
+    """The n states: sympy symbols, and exact polynomials in them as python-flint fmpq_mpoly."""
 
     def __init__(self, names: list):
         self.names, self.n = names, len(names)
+        self.syms = [sympy.Symbol(s) for s in names]
+        self.by_name = dict(zip(names, self.syms))
         self.ctx = flint.fmpq_mpoly_ctx.get(("x", self.n), "degrevlex")
         self.x = self.ctx.gens()
 
@@ -390,7 +388,7 @@ class Space:
         return terms
 
     def parse_gram(self, v, what: str):
-        """GRAM -> (polynomial z^T Q z, Q as list of lists of Fraction)."""
+        """GRAM -> (polynomial z^T Q z, Q as a list of lists of Fraction)."""
         v = dct(v, what, ("basis", "matrix"))
         basis = [self.exps(e, f"{what} basis[{i}]") for i, e in enumerate(lst(v["basis"], f"{what} basis"))]
         m = len(basis)
@@ -398,27 +396,25 @@ class Space:
              for i, row in enumerate(lst(v["matrix"], f"{what} matrix", m))]
         acc: dict = {}
         for i in range(m):
-            zi, Qi = basis[i], Q[i]
             for j in range(i, m):
-                if Qi[j]:
-                    key = tuple(a + b for a, b in zip(zi, basis[j]))
-                    acc[key] = acc.get(key, 0) + (Qi[j] if i == j else 2 * Qi[j])
+                if Q[i][j]:
+                    key = tuple(a + b for a, b in zip(basis[i], basis[j]))
+                    acc[key] = acc.get(key, 0) + (Q[i][j] if i == j else 2 * Q[i][j])
         return self.poly(acc), Q
 
     def monomial(self, m: tuple) -> str:
-        s = "*".join(n if k == 1 else f"{n}^{k}" for n, k in zip(self.names, m) if k)
-        return s or "1"
+        return "*".join(n if k == 1 else f"{n}^{k}" for n, k in zip(self.names, m) if k) or "1"
 
 
 # ----------------------------------------------------------------------------- regions
 
-def parse_region(v, n: int, exact: bool, what: str, state_syms: dict | None = None):
+def parse_region(v, n: int, exact: bool, what: str):
     """REGION_RAW (sympy constants) or REGION_EXACT (Fractions) -> (kind, data)."""
     v = dct(v, what)
     if len(v) != 1 or next(iter(v)) not in REGION_KINDS:
         raise Malformed(f"{what}: expected exactly one of {', '.join(REGION_KINDS)}, got keys {list(v)}")
     kind, body = next(iter(v.items()))
-    num = (lambda s, w: rat(s, w)) if exact else (lambda s, w: parse_expr(s, {}, w))
+    num = rat if exact else (lambda s, w: parse_expr(s, {}, w))
     if kind in ("box", "outside_box"):
         data = [tuple(num(s, f"{what} {kind}[{i}]") for s in lst(b, f"{what} {kind}[{i}]", 2))
                 for i, b in enumerate(lst(body, f"{what} {kind}", n))]
@@ -428,9 +424,8 @@ def parse_region(v, n: int, exact: bool, what: str, state_syms: dict | None = No
                 num(body["radius"], f"{what} ball radius"))
     else:
         data = lst(body, f"{what} polys")
-        for s in data:
-            if not isinstance(s, str):
-                raise Malformed(f"{what} polys: expected strings, got {s!r}")
+        if not all(isinstance(s, str) for s in data):
+            raise Malformed(f"{what} polys: expected strings, got {data!r:.80}")
     return kind, data
 
 
@@ -450,22 +445,20 @@ def contains_reasons(raw, exact, what: str) -> list:
 
     if ek in ("box", "outside_box"):
         for i, ((rlo, rhi), (elo, ehi)) in enumerate(zip(rd, ed)):
-            q = lambda x: sympy.Rational(x.numerator, x.denominator)  # noqa: E731
-            if ek == "box":
-                need(rlo - q(elo), (0, 1), f"exact lo {elo} <= raw lo {rlo} (coordinate {i})")
-                need(q(ehi) - rhi, (0, 1), f"exact hi {ehi} >= raw hi {rhi} (coordinate {i})")
+            if ek == "box":  # the box may only grow
+                need(rlo - Q_(elo), (0, 1), f"exact lo {elo} <= raw lo {rlo} (coordinate {i})")
+                need(Q_(ehi) - rhi, (0, 1), f"exact hi {ehi} >= raw hi {rhi} (coordinate {i})")
                 if elo > ehi:
                     out.append(f"{what}: empty exact box in coordinate {i}")
-            else:
-                need(q(elo) - rlo, (0, 1), f"exact lo {elo} >= raw lo {rlo} (coordinate {i})")
-                need(rhi - q(ehi), (0, 1), f"exact hi {ehi} <= raw hi {rhi} (coordinate {i})")
+            else:  # the open inner box may only shrink
+                need(Q_(elo) - rlo, (0, 1), f"exact lo {elo} >= raw lo {rlo} (coordinate {i})")
+                need(rhi - Q_(ehi), (0, 1), f"exact hi {ehi} <= raw hi {rhi} (coordinate {i})")
                 if not elo < ehi:
                     out.append(f"{what}: exact inner box needs lo < hi in coordinate {i}")
     elif ek == "ball":
-        for i, (rc, ec) in enumerate(zip(rd[0], ed[0])):
-            need(rc - sympy.Rational(ec.numerator, ec.denominator), (0,), f"exact centre {ec} == raw centre {rc}")
-        er = sympy.Rational(ed[1].numerator, ed[1].denominator)
-        need(er - rd[1], (0, 1), f"exact radius {ed[1]} >= raw radius {rd[1]}")
+        for rc, ec in zip(rd[0], ed[0]):
+            need(rc - Q_(ec), (0,), f"exact centre {ec} == raw centre {rc}")
+        need(Q_(ed[1]) - rd[1], (0, 1), f"exact radius {ed[1]} >= raw radius {rd[1]}")
         if ed[1] < 0:
             out.append(f"{what}: negative exact radius")
     elif rd != ed:
@@ -473,86 +466,72 @@ def contains_reasons(raw, exact, what: str) -> list:
     return out
 
 
-def relation(s: str, state_syms: dict, syms: list, what: str):
-    """"a >= b" -> ('ineq', a - b) etc., as {exponents: Fraction}."""
+def relation(S: Space, s: str, what: str):
+    """ "a >= b" -> ("ineq", a - b), "a <= b" -> ("ineq", b - a), "a == b" -> ("eq", a - b)."""
     ops = [op for op in (">=", "<=", "==") for _ in range(s.count(op))]
     if len(ops) != 1:
         raise Malformed(f"{what}: expected exactly one of >=, <=, == in {s!r}")
-    a, b = (parse_expr(t, state_syms, what) for t in s.split(ops[0]))
-    d = b - a if ops[0] == "<=" else a - b
-    return ("eq" if ops[0] == "==" else "ineq"), poly_terms(d, syms, what)
+    a, b = (parse_expr(t, S.by_name, what) for t in s.split(ops[0]))
+    return ("eq" if ops[0] == "==" else "ineq"), S.poly(poly_terms(b - a if ops[0] == "<=" else a - b, S.syms, what))
 
 
-def constraints(space: Space, region, state_syms: dict, syms: list, what: str):
+def constraints(S: Space, region, what: str):
     """Canonical (inequalities g >= 0, equalities h == 0) of a box, ball or polys region."""
     kind, data = region
     ineqs, eqs = [], []
     if kind == "box":
-        for i, (lo, hi) in enumerate(data):
-            xi = space.x[i]
+        for xi, (lo, hi) in zip(S.x, data):
             if lo == hi:
-                eqs.append(xi - space.const(lo))
+                eqs.append(xi - S.const(lo))
             else:
-                ineqs.append((xi - space.const(lo)) * (space.const(hi) - xi))
+                ineqs.append((xi - S.const(lo)) * (S.const(hi) - xi))
     elif kind == "ball":
-        c, r = data
-        g = space.const(r * r)
-        for i in range(space.n):
-            g = g - (space.x[i] - space.const(c[i])) ** 2
-        ineqs.append(g)
+        ineqs.append(S.const(data[1] ** 2) - sum(((xi - S.const(c)) ** 2 for xi, c in zip(S.x, data[0])), S.const(0)))
     elif kind == "polys":
         for s in data:
-            t, terms = relation(s, state_syms, syms, what)
-            (eqs if t == "eq" else ineqs).append(space.poly(terms))
+            t, g = relation(S, s, what)
+            (eqs if t == "eq" else ineqs).append(g)
     else:
         raise Malformed(f"{what}: a {kind} region cannot be used here")
     return ineqs, eqs
 
 
-def unsafe_pieces(space: Space, region, state_syms: dict, syms: list, what: str) -> list:
-    kind, data = region
-    if kind != "outside_box":
-        return [constraints(space, region, state_syms, syms, what)]
-    pieces = []
-    for i, (lo, hi) in enumerate(data):
-        pieces.append(([space.const(lo) - space.x[i]], []))
-        pieces.append(([space.x[i] - space.const(hi)], []))
-    return pieces
+def unsafe_pieces(S: Space, region, what: str) -> list:
+    """One piece (ineqs, eqs), or 2n pieces x_i <= lo_i, x_i >= hi_i for an outside_box."""
+    if region[0] != "outside_box":
+        return [constraints(S, region, what)]
+    return [([g], []) for xi, (lo, hi) in zip(S.x, region[1]) for g in (S.const(lo) - xi, xi - S.const(hi))]
 
 
 # ----------------------------------------------------------------------------- the check
 
-class _Problem:
-    """Everything the claims are checked against, derived from the certificate here."""
+class Problem:
+    """Everything the claims are checked against, derived here from the certificate."""
 
 
-def _system(sysraw) -> _Problem:
-    P = _Problem()
+def _system(sysraw) -> Problem:
+    """Parse barrier.system: names, and f0 = f|u=0, f1 = df/du of every dynamics (affine in u)."""
+    P = Problem()
     sysraw = dct(sysraw, "barrier.system", ("name", "states", "control", "dynamics", "domain", "initial", "unsafe"))
     if not isinstance(sysraw["name"], str):
         raise Malformed(f"barrier.system.name: expected a string, got {sysraw['name']!r:.80}")
-    states = lst(sysraw["states"], "barrier.system.states")
-    control = sysraw["control"]
-    names = states + [control]
-    for s in names:
-        if (not isinstance(s, str) or not s.isidentifier() or s in FUNCS or s == "pi"
-                or keyword.iskeyword(s)):
-            raise Malformed(f"barrier.system: bad variable name {s!r}")
-    if len(set(names)) != len(names) or not states:
-        raise Malformed("barrier.system: states and control must be distinct, at least one state")
-    P.space = Space(states)
-    P.syms = [sympy.Symbol(s) for s in states]
-    P.state_syms = dict(zip(states, P.syms))
+    states, control = lst(sysraw["states"], "barrier.system.states"), sysraw["control"]
+    for s in states + [control]:
+        if not isinstance(s, str) or not s.isidentifier() or keyword.iskeyword(s) or s in RESERVED:
+            raise Malformed(f"barrier.system: bad variable name {s!r:.80}")
+    if len(set(states + [control])) != len(states) + 1 or not states:
+        raise Malformed("barrier.system: states and control must be distinct, with at least one state")
+    P.S = S = Space(states)
     u = sympy.Symbol(control)
     dyn = dct(sysraw["dynamics"], "barrier.system.dynamics", states)
     if set(dyn) != set(states):
         raise Malformed("barrier.system.dynamics: keys must be exactly the states")
     P.f0, P.f1 = [], []
     for s in states:
-        f = parse_expr(dyn[s], dict(P.state_syms, **{control: u}), f"dynamics of {s}")
+        f = parse_expr(dyn[s], dict(S.by_name, **{control: u}), f"dynamics of {s}")
         f0, f1 = f.subs(u, 0), sympy.diff(f, u).subs(u, 0)
-        _check_tree(f0, set(P.syms), f"dynamics of {s} at u=0")
-        _check_tree(f1, set(P.syms), f"d/du of the dynamics of {s}")
+        _check_tree(f0, set(S.syms), f"dynamics of {s} at {control}=0")
+        _check_tree(f1, set(S.syms), f"d/d{control} of the dynamics of {s}")
         if sympy.expand(f - f0 - f1 * u) != 0:
             raise Malformed(f"dynamics of {s} is not affine in {control}: {f}")
         P.f0.append(f0)
@@ -560,74 +539,68 @@ def _system(sysraw) -> _Problem:
     return P
 
 
-def _sets(P: _Problem, barrier, reasons: list) -> None:
-    sysraw, n = barrier["system"], P.space.n
+def _sets(P: Problem, barrier, reasons: list) -> None:
+    """Exact regions contain the raw ones; constraint lists, unsafe pieces, Lie region and box."""
+    S, sysraw = P.S, barrier["system"]
     sets = dct(barrier["sets"], "barrier.sets", ("domain", "initial", "unsafe"))
     raw_unsafe = lst(sysraw["unsafe"], "barrier.system.unsafe")
-    ex_unsafe = lst(sets["unsafe"], "barrier.sets.unsafe", len(raw_unsafe))
-    P.regions = {}
-    for key, raw, ex in ([("domain", sysraw["domain"], sets["domain"]), ("initial", sysraw["initial"], sets["initial"])]
-                         + [(f"unsafe[{i}]", r, e) for i, (r, e) in enumerate(zip(raw_unsafe, ex_unsafe))]):
-        exact = parse_region(ex, n, True, f"barrier.sets.{key}")
-        reasons += contains_reasons(parse_region(raw, n, False, f"barrier.system.{key}"), exact, f"set {key}")
-        P.regions[key] = exact
-    P.domain = constraints(P.space, P.regions["domain"], P.state_syms, P.syms, "domain")
-    P.initial = constraints(P.space, P.regions["initial"], P.state_syms, P.syms, "initial")
-    P.pieces = []
-    for i in range(len(ex_unsafe)):
-        P.pieces += unsafe_pieces(P.space, P.regions[f"unsafe[{i}]"], P.state_syms, P.syms, f"unsafe[{i}]")
-    kind, data = P.regions["domain"]
-    bbox = list(data) if kind == "box" else [(c - data[1], c + data[1]) for c in data[0]] if kind == "ball" else None
-    lie_ineqs = list(P.domain[0])
-    for i in range(len(ex_unsafe)):
-        kind, data = P.regions[f"unsafe[{i}]"]
+    pairs = [("domain", sysraw["domain"], sets["domain"]), ("initial", sysraw["initial"], sets["initial"])]
+    pairs += [(f"unsafe[{i}]", r, e) for i, (r, e) in
+              enumerate(zip(raw_unsafe, lst(sets["unsafe"], "barrier.sets.unsafe", len(raw_unsafe))))]
+    R = {}
+    for key, raw, ex in pairs:
+        R[key] = parse_region(ex, S.n, True, f"barrier.sets.{key}")
+        reasons += contains_reasons(parse_region(raw, S.n, False, f"barrier.system.{key}"), R[key], f"set {key}")
+    P.domain = constraints(S, R["domain"], "domain")
+    P.initial = constraints(S, R["initial"], "initial")
+    unsafe = [R[f"unsafe[{i}]"] for i in range(len(raw_unsafe))]
+    P.pieces = [pc for i, reg in enumerate(unsafe) for pc in unsafe_pieces(S, reg, f"unsafe[{i}]")]
+    kind, data = R["domain"]
+    box = data if kind == "box" else [(c - data[1], c + data[1]) for c in data[0]] if kind == "ball" else None
+    lie = list(P.domain[0])
+    for kind, data in unsafe:
         if kind == "outside_box":
-            lie_ineqs += constraints(P.space, ("box", data), P.state_syms, P.syms, "inner box")[0]
-            bbox = list(data) if bbox is None else [(max(a, c), min(b, d)) for (a, b), (c, d) in zip(bbox, data)]
-    P.lie = (lie_ineqs, P.domain[1])
-    P.bbox = bbox
+            lie += constraints(S, ("box", data), "inner box")[0]
+            box = data if box is None else [(max(a, c), min(b, d)) for (a, b), (c, d) in zip(box, data)]
+    P.lie, P.bbox = (lie, P.domain[1]), box
 
 
-def _models(P: _Problem, barrier, reasons: list, budget: int) -> None:
-    n = P.space.n
+def _models(P: Problem, barrier, reasons: list, budget: int) -> None:
+    """Parse F0, F1 and verify the remainder claims of every dynamics model."""
+    S = P.S
     P.F0, P.F1, P.delta0, P.delta1 = [], [], [], []
-    for i, model in enumerate(lst(barrier["dynamics_models"], "barrier.dynamics_models", n)):
+    for i, model in enumerate(lst(barrier["dynamics_models"], "barrier.dynamics_models", S.n)):
         what = f"dynamics_models[{i}]"
         model = dct(model, what, ("state", "f0", "f0_remainder", "f1", "f1_remainder", "box"))
-        if model["state"] != P.space.names[i]:
-            raise Malformed(f"{what}: state {model['state']!r}, expected {P.space.names[i]!r}")
-        box = [interval(b, f"{what}.box[{k}]") for k, b in enumerate(lst(model["box"], f"{what}.box", n))]
+        if model["state"] != S.names[i]:
+            raise Malformed(f"{what}: state {model['state']!r:.80}, expected {S.names[i]!r}")
+        what += f" ({S.names[i]})"
+        box = [interval(b, f"{what}.box[{k}]") for k, b in enumerate(lst(model["box"], f"{what}.box", S.n))]
         if P.bbox is not None and any(a > c or b < d for (a, b), (c, d) in zip(box, P.bbox)):
-            reasons.append(f"{what} ({model['state']}): box does not contain the Lie bounding box "
-                           + str([[fmt(c), fmt(d)] for c, d in P.bbox]))
+            reasons.append(f"{what}: box does not contain the Lie bounding box {[[str(c), str(d)] for c, d in P.bbox]}")
         for part, f, F, ends in (("f0", P.f0[i], P.F0, P.delta0), ("f1", P.f1[i], P.F1, P.delta1)):
-            terms = P.space.parse_poly(model[part], f"{what}.{part}")
+            terms = S.parse_poly(model[part], f"{what}.{part}")
             lo, hi = interval(model[part + "_remainder"], f"{what}.{part}_remainder")
-            F.append(P.space.poly(terms))
+            F.append(S.poly(terms))
             ends.append(sorted({lo, hi}))
-            d = f - terms_to_expr(terms, P.syms)
-            label = f"{what} ({model['state']}): {part} - {part.upper()} in [{fmt(lo)}, {fmt(hi)}]"
+            d = f - terms_to_expr(terms, S.syms)
+            label = f"{what}: {part} - {part.upper()} in [{lo}, {hi}]"
             if sympy.expand(d) == 0:
                 if not lo <= 0 <= hi:
                     reasons.append(f"{label} fails: the difference is 0")
             elif P.bbox is None:
                 reasons.append(f"{label}: not exact, and the Lie region has no bounding box")
-            else:
-                why = verify_range(d, P.syms, box, lo, hi, budget)
-                if why:
-                    reasons.append(f"{label} not verified: {why}")
+            elif why := verify_range(d, S.syms, box, lo, hi, budget):
+                reasons.append(f"{label} not verified: {why}")
 
 
-def _claim(P: _Problem, k: int, claim, seen: dict) -> list:
-    """Check one claim; returns its failures and records its key in seen."""
-    S = P.space
+def _claim(P: Problem, k: int, claim, seen: dict) -> list:
+    """Check one claim (margin, Gram matrices, identity); records its key in seen."""
+    S, out = P.S, []
     claim = dct(claim, f"claims[{k}]", ("kind", "margin", "sos", "multipliers", "eq_multipliers"))
     kind, eps = claim["kind"], rat(claim["margin"], f"claims[{k}].margin")
-    out = []
     if kind == "initial":
         label, key, (ineqs, eqs), lhs = f"claims[{k}] (initial)", ("initial",), P.initial, P.B - S.const(eps)
-        if eps < 0:
-            out.append(f"{label}: margin {eps} < 0")
     elif kind == "unsafe":
         i = integer(claim.get("piece"), f"claims[{k}].piece", 0, len(P.pieces) - 1)
         label, key, lhs = f"claims[{k}] (unsafe piece {i})", ("unsafe", i), -P.B - S.const(eps)
@@ -635,35 +608,35 @@ def _claim(P: _Problem, k: int, claim, seen: dict) -> list:
     elif kind == "lie":
         claim = dct(claim, f"claims[{k}]", ("e", "delta0", "delta1", "lambda"))
         e = rat(claim["e"], f"claims[{k}].e")
-        d0 = [rat(v, f"claims[{k}].delta0") for v in lst(claim["delta0"], f"claims[{k}].delta0", S.n)]
-        d1 = [rat(v, f"claims[{k}].delta1") for v in lst(claim["delta1"], f"claims[{k}].delta1", S.n)]
+        d0, d1 = ([rat(v, f"claims[{k}].{f}") for v in lst(claim[f], f"claims[{k}].{f}", S.n)]
+                  for f in ("delta0", "delta1"))
         key = ("lie", e, tuple(d0), tuple(d1))
-        label = f"claims[{k}] (lie e={e} delta0=[{', '.join(map(str, d0))}] delta1=[{', '.join(map(str, d1))}])"
-        lam = S.poly(S.parse_poly(claim["lambda"], f"claims[{k}].lambda"))
+        label = f"claims[{k}] ({_vertex(key)})"
+        lam = S.poly(S.parse_poly(claim["lambda"], f"{label} lambda"))
         u = P.p + S.const(e)
-        L = S.const(Fraction(0))
-        for i in range(S.n):
-            L += P.dB[i] * (P.F0[i] + S.const(d0[i]) + (P.F1[i] + S.const(d1[i])) * u)
+        L = sum((P.dB[i] * (P.F0[i] + S.const(d0[i]) + (P.F1[i] + S.const(d1[i])) * u) for i in range(S.n)), S.const(0))
         lhs, (ineqs, eqs) = L - lam * P.B - S.const(eps), P.lie
     else:
-        raise Malformed(f"claims[{k}]: unknown kind {kind!r}")
-    if kind != "initial" and eps <= 0:
-        out.append(f"{label}: margin {eps} <= 0")
+        raise Malformed(f"claims[{k}]: unknown kind {kind!r:.80}")
+    if eps < 0 or (eps == 0 and kind != "initial"):
+        out.append(f"{label}: margin {eps} " + ("< 0" if kind == "initial" else "<= 0"))
     if key in seen:
         out.append(f"{label}: duplicate of claims[{seen[key]}]")
     seen.setdefault(key, k)
     rhs, Q = S.parse_gram(claim["sos"], f"{label} sos")
     grams = [("sos", Q)]
     for j, mult in enumerate(lst(claim["multipliers"], f"{label} multipliers")):
-        mult = dct(mult, f"{label} multipliers[{j}]", ("constraint", "gram"))
-        c = integer(mult["constraint"], f"{label} multipliers[{j}].constraint", 0, len(ineqs) - 1)
-        sigma, Q = S.parse_gram(mult["gram"], f"{label} multipliers[{j}]")
+        w = f"{label} multipliers[{j}]"
+        mult = dct(mult, w, ("constraint", "gram"))
+        c = integer(mult["constraint"], f"{w}.constraint", 0, len(ineqs) - 1)
+        sigma, Q = S.parse_gram(mult["gram"], w)
         rhs += sigma * ineqs[c]
         grams.append((f"multipliers[{j}] (constraint {c})", Q))
     for j, mult in enumerate(lst(claim["eq_multipliers"], f"{label} eq_multipliers")):
-        mult = dct(mult, f"{label} eq_multipliers[{j}]", ("constraint", "poly"))
-        c = integer(mult["constraint"], f"{label} eq_multipliers[{j}].constraint", 0, len(eqs) - 1)
-        rhs += S.poly(S.parse_poly(mult["poly"], f"{label} eq_multipliers[{j}].poly")) * eqs[c]
+        w = f"{label} eq_multipliers[{j}]"
+        mult = dct(mult, w, ("constraint", "poly"))
+        c = integer(mult["constraint"], f"{w}.constraint", 0, len(eqs) - 1)
+        rhs += S.poly(S.parse_poly(mult["poly"], f"{w}.poly")) * eqs[c]
     for name, Q in grams:
         if not is_psd(Q):
             sym = all(Q[a][b] == Q[b][a] for a in range(len(Q)) for b in range(a))
@@ -676,7 +649,27 @@ def _claim(P: _Problem, k: int, claim, seen: dict) -> list:
     return out
 
 
-def _check_weights(cert, P: _Problem, reasons: list) -> None:
+def _vertex(key) -> str:
+    _, e, d0, d1 = key
+    return f"lie e={e} delta0=[{', '.join(map(str, d0))}] delta1=[{', '.join(map(str, d1))}]"
+
+
+def _coverage(P: Problem, gamma: Fraction, seen: dict, reasons: list) -> None:
+    """Exactly the required claims: initial, one per unsafe piece, one per Lie vertex."""
+    required = {("initial",)} | {("unsafe", i) for i in range(len(P.pieces))}
+    required |= {("lie",) + v for v in itertools.product(
+        sorted({-gamma, gamma}), itertools.product(*P.delta0), itertools.product(*P.delta1))}
+    missing = sorted((key for key in required if key not in seen), key=str)
+    for key in missing[:10]:
+        reasons.append("missing claim: " + (" ".join(map(str, key)) if key[0] != "lie" else _vertex(key)))
+    if len(missing) > 10:
+        reasons.append(f"... and {len(missing) - 10} more missing claims")
+    for key, k in seen.items():
+        if key not in required:
+            reasons.append(f"claims[{k}] is not a required claim (lie vertex outside the required set)")
+
+
+def _check_weights(cert, P: Problem, reasons: list) -> None:
     """Phase 2 (`weights`): not verified by this checker version."""
     reasons.append("weights section present but this checker version cannot verify it")
 
@@ -684,9 +677,9 @@ def _check_weights(cert, P: _Problem, reasons: list) -> None:
 def _check(cert, system_path, reasons: list, info: dict, budget: int) -> None:
     cert = dct(cert, "certificate", ("format", "schema_version", "barrier"))
     if cert["format"] != "certsym-certificate":
-        raise Malformed(f"format is {cert['format']!r}, expected 'certsym-certificate'")
+        raise Malformed(f"format is {cert['format']!r:.80}, expected 'certsym-certificate'")
     if type(cert["schema_version"]) is not int or cert["schema_version"] != 1:
-        raise Malformed(f"schema_version {cert['schema_version']!r} is not supported (expected 1)")
+        raise Malformed(f"schema_version {cert['schema_version']!r:.80} is not supported (expected 1)")
     barrier = dct(cert["barrier"], "barrier", ("system", "sets", "p", "gamma", "B", "dynamics_models", "claims"))
     if isinstance(barrier["gamma"], str):
         info["gamma"] = barrier["gamma"]
@@ -696,7 +689,7 @@ def _check(cert, system_path, reasons: list, info: dict, budget: int) -> None:
     if system_path is not None:
         _check_system_file(barrier["system"], system_path, reasons)
     _sets(P, barrier, reasons)
-    S = P.space
+    S = P.S
     gamma = rat(barrier["gamma"], "barrier.gamma")
     if gamma < 0:
         reasons.append(f"gamma {gamma} < 0")
@@ -710,29 +703,13 @@ def _check(cert, system_path, reasons: list, info: dict, budget: int) -> None:
             reasons += _claim(P, k, claim, seen)
         except Malformed as exc:
             reasons.append(str(exc))
-    required = {("initial",)} | {("unsafe", i) for i in range(len(P.pieces))}
-    for v in itertools.product(sorted({-gamma, gamma}), itertools.product(*P.delta0), itertools.product(*P.delta1)):
-        required.add(("lie",) + v)
-    missing = [key for key in required if key not in seen]
-    for key in sorted(missing, key=str)[:10]:
-        reasons.append("missing claim: " + (f"lie e={key[1]} delta0={list(map(str, key[2]))} delta1={list(map(str, key[3]))}"
-                                             if key[0] == "lie" else " ".join(map(str, key))))
-    if len(missing) > 10:
-        reasons.append(f"... and {len(missing) - 10} more missing claims")
-    for key, k in seen.items():
-        if key not in required:
-            reasons.append(f"claims[{k}] is not a required claim (lie vertex outside the required set)")
+    _coverage(P, gamma, seen, reasons)
     if "weights" in cert:
         _check_weights(cert, P, reasons)
 
 
-def _sha(path: str) -> str:
-    with open(path, "rb") as fh:
-        return hashlib.sha256(fh.read()).hexdigest()
-
-
 def _check_system_file(sysraw, path: str, reasons: list) -> None:
-    """The certificate's raw system is the system file (and its weights) byte for byte."""
+    """The certificate's raw system is the system file, and the hashes match it and its weights."""
     sha = sysraw.get("sha256") if isinstance(sysraw.get("sha256"), dict) else {}
     try:
         with open(path, "rb") as fh:
@@ -743,14 +720,15 @@ def _check_system_file(sysraw, path: str, reasons: list) -> None:
         return
     if hashlib.sha256(data).hexdigest() != sha.get("system"):
         reasons.append(f"system file {path}: sha256 differs from barrier.system.sha256.system")
-    weights = toml.get("controller", {}).get("weights") if isinstance(toml.get("controller"), dict) else None
+    weights = toml["controller"].get("weights") if isinstance(toml.get("controller"), dict) else None
     if not isinstance(weights, str):
         reasons.append(f"system file {path}: no controller.weights")
     else:
         wpath = os.path.join(os.path.dirname(os.path.abspath(path)), weights)
         try:
-            if _sha(wpath) != sha.get("weights"):
-                reasons.append(f"weights file {wpath}: sha256 differs from barrier.system.sha256.weights")
+            with open(wpath, "rb") as fh:
+                if hashlib.sha256(fh.read()).hexdigest() != sha.get("weights"):
+                    reasons.append(f"weights file {wpath}: sha256 differs from barrier.system.sha256.weights")
         except OSError as exc:
             reasons.append(f"weights file {wpath}: cannot read ({exc})")
     for key in ("name", "title", "states", "control", "dynamics", "domain", "initial", "unsafe"):
@@ -759,7 +737,7 @@ def _check_system_file(sysraw, path: str, reasons: list) -> None:
 
 
 def check_certificate(cert: dict, system_path: str | None = None, budget: int = BOX_BUDGET) -> dict:
-    """Check a parsed certificate; never raises. Returns verdict, system, gamma, reasons."""
+    """Check a parsed certificate; never raises. Returns verdict, system, gamma and reasons."""
     reasons: list = []
     info = {"system": "?", "gamma": "?"}
     try:

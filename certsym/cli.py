@@ -51,11 +51,53 @@ def cmd_barrier(args) -> int:
         raise NotCertified(f"{system.name}: the generated certificate fails its own check "
                            f"({'; '.join(verdict['reasons'][:3])}); nothing written")
     out = Path(args.output) if args.output else default_output(system.name)
+    cert["meta"]["system_file"] = str(Path(args.system))
     certificate.write(cert, out)
     print(f"{system.name}: gamma = {cert['barrier']['gamma']} "
           f"(~{float(eval_fraction(cert['barrier']['gamma'])):.4g}), deg B = {deg_b}, "
           f"{len(cert['barrier']['claims'])} exact SOS claims, checked ACCEPT, "
           f"{time.time() - t0:.1f} s -> {out}")
+    return 0
+
+
+def _system_of(cert: dict, given):
+    if given:
+        return given
+    path = cert.get("meta", {}).get("system_file")
+    if not path:
+        raise CertsymError("the certificate does not name its system file; pass --system")
+    return path
+
+
+def cmd_weights(args) -> int:
+    from . import checker
+    from .weights import certify_weights
+    cert = certificate.read(args.certificate)
+    system, bnn = _load(_system_of(cert, args.system))
+    if system.sha256 != cert["barrier"]["system"]["sha256"]:
+        raise CertsymError(f"{args.certificate}: the certificate speaks of other system or "
+                           f"weights files than {system.source_path.name} (sha256 differs)")
+    return _add_weights(cert, system, bnn, args, Path(args.output or args.certificate))
+
+
+def _add_weights(cert, system, bnn, args, out: Path) -> int:
+    from . import checker
+    from .weights import certify_weights
+    _log(f"certsym weights {system.name}: target {args.target}, {bnn.n_bayes} Bayesian weights")
+    section, stats = certify_weights(cert, system, bnn, target=args.target, log=_log,
+                                     max_boxes=args.max_boxes)
+    cert = dict(cert)
+    cert["weights"] = section
+    cert.setdefault("meta", {})["phase2"] = stats
+    verdict = checker.check_certificate(cert, str(system.source_path))
+    if verdict["verdict"] != "ACCEPT":
+        raise NotCertified(f"{system.name}: the weight-set certificate fails its own check "
+                           f"({'; '.join(verdict['reasons'][:3])}); nothing written")
+    certificate.write(cert, out)
+    print(f"{system.name}: box S = mu +- {stats['box_radius_float']:.4g} sigma, mass >= "
+          f"{section['mass_lower_bound']} (~{stats['mass_float']:.4g}), "
+          f"{stats['cover_leaves']} cover leaves, checked ACCEPT, "
+          f"{stats['time_phase2_s']:.1f} s -> {out}")
     return 0
 
 
@@ -87,11 +129,17 @@ def cmd_falsify(args) -> int:
     return 1
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="certsym", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("barrier", help="phase 1: barrier certificate for p +- gamma")
+def cmd_generate(args) -> int:
+    rc = cmd_barrier(args)
+    if rc != 0:
+        return rc
+    out = Path(args.output) if args.output else default_output(_load(args.system)[0].name)
+    cert = certificate.read(out)
+    system, bnn = _load(args.system)
+    return _add_weights(cert, system, bnn, args, out)
+
+
+def _barrier_options(b) -> None:
     b.add_argument("system")
     b.add_argument("--deg-p", type=int, default=None, help="degree of p (default: the paper's)")
     b.add_argument("--deg-b", type=int, default=None, help="degree of B (default: the paper's)")
@@ -100,7 +148,31 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--taylor-degree", type=int, default=5)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("-o", "--output", default=None, help="default: certificates/NAME.json")
+
+
+def _weights_options(w) -> None:
+    w.add_argument("--target", default="state-wise", choices=["state-wise", "tube"])
+    w.add_argument("--max-boxes", type=int, default=200_000,
+                   help="cover size limit per radius tried")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="certsym", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("barrier", help="phase 1: barrier certificate for p +- gamma")
+    _barrier_options(b)
     b.set_defaults(func=cmd_barrier)
+    w = sub.add_parser("weights", help="phase 2: add a verified safe weight set to a certificate")
+    w.add_argument("certificate")
+    w.add_argument("--system", default=None, help="default: the system file the certificate names")
+    _weights_options(w)
+    w.add_argument("-o", "--output", default=None, help="default: overwrite the certificate")
+    w.set_defaults(func=cmd_weights)
+    g = sub.add_parser("generate", help="phase 1 and phase 2")
+    _barrier_options(g)
+    _weights_options(g)
+    g.set_defaults(func=cmd_generate)
     c = sub.add_parser("check", help="re-check a certificate with the independent checker")
     c.add_argument("file")
     c.add_argument("--system", default=None, help="also confirm it speaks of this system file")

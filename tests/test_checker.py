@@ -21,6 +21,7 @@ from certsym import checker
 from certsym.checker import check_certificate, is_psd, main
 
 CHECKER_SRC = Path(checker.__file__)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def gram(basis, matrix):
@@ -256,7 +257,7 @@ def test_deleted_lie_vertex_rejects():
     c = toy_cert()
     claims = c["barrier"]["claims"]
     claims.remove(claim(c, "lie", e="1/2", delta0=["-1/100"]))
-    rejects(c, "missing claim: lie e=1/2 delta0=['-1/100'] delta1=['0']")
+    rejects(c, "missing claim: lie e=1/2 delta0=[-1/100] delta1=[0]")
     c = toy_cert()
     c["barrier"]["claims"].remove(claim(c, "unsafe", piece=2))
     rejects(c, "missing claim: unsafe 2")
@@ -394,23 +395,34 @@ def test_irrational_bounds_are_compared_rigorously():
 @pytest.mark.parametrize("dyn, fragment", [
     ("-x + log(x) + u", "unknown name 'log'"),
     ("-x + z + u", "unknown name 'z'"),
-    ("__import__('os').system('true')", "unknown name"),
+    ("__import__('os').system('true')", "unsupported syntax"),
+    ("__import__('os')", "unknown name '__import__'"),
     ("x.real + u", "unsupported syntax"),
     ("x*u**2", "not affine in u"),
     ("sin(u)", "not affine in u"),
     ("-x + E + u", "unknown name 'E'"),
-    ("x**x + u", "unknown name"),
+    ("x**x + u", "exponents must be numbers"),
     ("1/u", "unsupported value zoo"),
     ("x +", "cannot parse"),
-    ("2**2**2**2**2**2 + u", "unknown name") ,
+    ("2**2**2**2**2**2 + u", "unsupported syntax"),
+    ("x**100000 + u", "exponent 100000 too large"),
+    ("sin(x, x) + u", "unsupported syntax"),
+    ("x > 1", "unsupported syntax"),
 ])
 def test_bad_dynamics_reject(dyn, fragment):
     c = toy_cert()
     c["barrier"]["system"]["dynamics"]["x"] = dyn
     r = verdict(c)
     assert r["verdict"] == "REJECT"
-    if fragment != "unknown name" or "**" not in dyn:
-        assert any(fragment in s for s in r["reasons"]), r["reasons"]
+    assert any(fragment in s for s in r["reasons"]), r["reasons"]
+
+
+@pytest.mark.parametrize("name", ["Integer", "sin", "pi", "lambda", "x y", "u"])
+def test_bad_variable_names_reject(name):
+    c = toy_cert()
+    c["barrier"]["system"]["states"] = [name]
+    c["barrier"]["system"]["dynamics"] = {name: "-1"}
+    rejects(c, "barrier.system")
 
 
 def test_xor_power_and_decimals_parse():
@@ -502,20 +514,34 @@ def test_system_file(tmp_path):
 
 def test_benchmark_system_tables_parse_with_the_checker():
     """The raw regions of every benchmark file parse (constants such as pi/16 included)."""
-    for path in sorted(Path(__file__).resolve().parents[1].glob("examples/benchmarks/*.toml")):
+    for path in sorted(ROOT.glob("examples/benchmarks/*.toml")):
         import tomllib
         t = tomllib.loads(path.read_text())
         P = checker._system(dict(t))
-        n = P.space.n
+        n = P.S.n
         for region in [t["domain"], t["initial"]] + t["unsafe"]:
             checker.parse_region(region, n, False, path.name)
+
+
+REPO_CERTS = sorted((ROOT / "certificates").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", REPO_CERTS, ids=[p.stem for p in REPO_CERTS])
+def test_repository_certificates(path):
+    """The generator's certificates check against their system files; a nudged B does not."""
+    cert = json.loads(path.read_text())
+    toml = ROOT / "examples" / "benchmarks" / f"{path.stem}.toml"
+    accepts(cert, system_path=str(toml) if toml.exists() else None)
+    term = cert["barrier"]["B"][-1]
+    term[1] = str(Fraction(term[1]) + Fraction(1, 10**12))
+    rejects(cert, "identity fails")
 
 
 # ----------------------------------------------------------------------------- CLI and isolation
 
 def test_checker_imports_nothing_from_certsym():
     tree = ast.parse(CHECKER_SRC.read_text())
-    allowed = {"__future__", "argparse", "ast", "hashlib", "itertools", "json", "keyword", "math", "os", "re",
+    allowed = {"__future__", "argparse", "ast", "collections", "functools", "hashlib", "operator", "itertools", "json", "keyword", "math", "os", "re",
                "sys", "tomllib", "fractions", "flint", "mpmath", "numpy", "sympy"}
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):

@@ -1,0 +1,443 @@
+"""Phase 2: safe weight sets by range inclusion over an adaptive cover of the state space.
+
+Why the controller matters only on the zero level set of B: a trajectory from Theta starts
+with B >= eps and B < 0 on X_u, so before it could enter X_u there is a first time t* with
+B(x(t*)) = 0, x(t*) in Psi minus X_u (inside the Lie region). If dB/dt > 0 there for the
+control the network actually applies, B cannot cross zero downward: contradiction. So it
+suffices that for every state x of the Lie region with B(x) = 0 and every weight w in W
+  state-wise (default): a(x) + b(x) * pi_w(x) > 0, a = grad B . f0, b = grad B . f1, or
+  tube (the paper):     |pi_w(x) - p(x)| <= gamma (then phase 1's claims apply).
+A k-d tree over the Lie bounding box discharges each leaf because B is nonzero on it, because
+it lies outside the Lie region, or because the condition holds on all of it; other leaves are
+split. Every bound is a natural interval extension evaluated in float64 with outward
+rounding (np.nextafter after every operation); docs/CERTIFICATE.md fixes the evaluation order
+so that the checker's mpmath intervals are contained in these.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from fractions import Fraction
+
+import flint
+import numpy as np
+
+from . import polynomial as P
+from .errors import CertsymError, NotCertified
+
+INF = np.inf
+SAFETY = 1e-12        # a leaf counts only with this much room (the checker's rounding differs)
+
+
+def _ftz_is_off() -> bool:
+    return np.float64(2.0 ** -1060) * np.float64(2.0 ** -10) != 0
+
+
+if not _ftz_is_off():                                          # pragma: no cover
+    raise ImportError("floating point flushes subnormals to zero; outward rounding is unsound")
+
+
+def down(x):
+    return np.nextafter(x, -INF)
+
+
+def up(x):
+    return np.nextafter(x, INF)
+
+
+def float_down(q: Fraction) -> float:
+    f = float(q)
+    return f if Fraction(f) <= q else float(np.nextafter(f, -INF))
+
+
+def float_up(q: Fraction) -> float:
+    f = float(q)
+    return f if Fraction(f) >= q else float(np.nextafter(f, INF))
+
+
+# ---------------------------------------------------------------- interval kernel (numpy)
+
+def iadd(a, b):
+    return down(a[0] + b[0]), up(a[1] + b[1])
+
+
+def imul(a, b):
+    p = (a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1])
+    lo = np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3]))
+    hi = np.maximum(np.maximum(p[0], p[1]), np.maximum(p[2], p[3]))
+    return down(lo), up(hi)
+
+
+def ipow(a, k: int):
+    """Exact power range of an interval (even powers are >= 0), outward."""
+    if k == 0:
+        one = np.ones_like(a[0])
+        return one, one
+    lo, hi = a
+    alo, ahi = np.abs(lo), np.abs(hi)
+    mn = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(alo, ahi))
+    mx = np.maximum(alo, ahi)
+    plo, phi = mn, mx
+    for _ in range(k - 1):
+        plo, phi = down(plo * mn), up(phi * mx)
+    if k % 2 == 0:
+        return np.where(mn == 0, 0.0, plo), phi
+    # odd: monotone
+    neg_lo = lo < 0
+    lo_k = np.where(neg_lo, -_abs_pow_up(alo, k), _abs_pow_down(alo, k))
+    hi_k = np.where(hi < 0, -_abs_pow_down(ahi, k), _abs_pow_up(ahi, k))
+    return lo_k, hi_k
+
+
+def _abs_pow_up(a, k):
+    r = a
+    for _ in range(k - 1):
+        r = up(r * a)
+    return r
+
+
+def _abs_pow_down(a, k):
+    r = a
+    for _ in range(k - 1):
+        r = down(r * a)
+    return r
+
+
+def irelu(a):
+    return np.maximum(a[0], 0.0), np.maximum(a[1], 0.0)
+
+
+class IntervalPoly:
+    """Natural interval extension of sum_alpha c_alpha prod_i X_i^alpha_i, terms in the
+    certificate's order (sorted exponent vectors), coefficients enclosed outward."""
+
+    def __init__(self, poly):
+        terms = sorted((tuple(int(v) for v in e), c) for e, c in poly.to_dict().items())
+        self.exps = [e for e, _ in terms]
+        self.clo = [float_down(Fraction(int(c.p), int(c.q))) for _, c in terms]
+        self.chi = [float_up(Fraction(int(c.p), int(c.q))) for _, c in terms]
+
+    def __call__(self, lo: np.ndarray, hi: np.ndarray):
+        N = lo.shape[0]
+        acc = (np.zeros(N), np.zeros(N))
+        for e, cl, ch in zip(self.exps, self.clo, self.chi):
+            term = (np.full(N, cl), np.full(N, ch))
+            for i, k in enumerate(e):
+                if k:
+                    term = imul(term, ipow((lo[:, i], hi[:, i]), k))
+            acc = iadd(acc, term)
+        return acc
+
+
+@dataclass
+class WeightBox:
+    """Bounds of every parameter array (deterministic ones are points), exact and float."""
+    lo: dict
+    hi: dict
+    exact_lo: list[Fraction]          # over the Bayesian vector
+    exact_hi: list[Fraction]
+
+
+def weight_box(bnn, radius: Fraction | None = None, lo_vec=None, hi_vec=None) -> WeightBox:
+    """mu +- radius*sigma (or explicit bounds) over the Bayesian weights, outward in float."""
+    mu = bnn.exact_mean_vector()
+    sd = bnn.exact_std_vector()
+    if radius is not None:
+        lo_vec = [m - radius * s for m, s in zip(mu, sd)]
+        hi_vec = [m + radius * s for m, s in zip(mu, sd)]
+    lo = {p: bnn.mean[p].astype(float).copy() for p in ("W_0", "b_0", "W_1", "b_1")}
+    hi = {p: bnn.mean[p].astype(float).copy() for p in ("W_0", "b_0", "W_1", "b_1")}
+    for (p, idx), a, b in zip(bnn.bayes_index, lo_vec, hi_vec):
+        lo[p].reshape(-1)[idx] = float_down(a)
+        hi[p].reshape(-1)[idx] = float_up(b)
+    return WeightBox(lo, hi, list(lo_vec), list(hi_vec))
+
+
+def network_range(bnn, W: WeightBox, lo: np.ndarray, hi: np.ndarray):
+    """Enclosure of pi_w(x) over x in [lo, hi] (N boxes) and w in W (natural extension)."""
+    x = (lo, hi)
+    if bnn.mW is not None:
+        mW, mb = bnn.mW.astype(float), bnn.mb.astype(float)
+        m = mW.shape[1]
+        h = []
+        for k in range(m):
+            acc = (np.full(lo.shape[0], mb[k]), np.full(lo.shape[0], mb[k]))
+            for i in range(lo.shape[1]):
+                w = np.full(lo.shape[0], mW[i, k])
+                acc = iadd(acc, imul((x[0][:, i], x[1][:, i]), (w, w)))
+            h.append(irelu(acc))
+        h0 = (np.stack([a for a, _ in h], 1), np.stack([b for _, b in h], 1))
+    else:
+        h0 = x
+    W0lo, W0hi, b0lo, b0hi = W.lo["W_0"], W.hi["W_0"], W.lo["b_0"], W.hi["b_0"]
+    N, n_in = h0[0].shape
+    H = W0lo.shape[1]
+    acc = (np.broadcast_to(b0lo, (N, H)).copy(), np.broadcast_to(b0hi, (N, H)).copy())
+    for i in range(n_in):
+        xi = (h0[0][:, i:i + 1], h0[1][:, i:i + 1])
+        acc = iadd(acc, imul(xi, (W0lo[i][None, :], W0hi[i][None, :])))
+    h1 = irelu(acc)
+    W1lo, W1hi = W.lo["W_1"][:, 0], W.hi["W_1"][:, 0]
+    out = (np.full(N, W.lo["b_1"][0]), np.full(N, W.hi["b_1"][0]))
+    for j in range(H):
+        out = iadd(out, imul((h1[0][:, j], h1[1][:, j]), (np.full(N, W1lo[j]), np.full(N, W1hi[j]))))
+    return out
+
+
+class LeafTests:
+    """The discharge tests of docs/CERTIFICATE.md, vectorized over boxes."""
+
+    def __init__(self, barrier: dict, n: int, lie_ineqs, target: str):
+        B = P.decode(barrier["B"], n)
+        self.B = IntervalPoly(B)
+        self.dB = [IntervalPoly(B.derivative(i)) for i in range(n)]
+        models = barrier["dynamics_models"]
+        self.F0 = [IntervalPoly(P.decode(m["f0"], n)) for m in models]
+        self.F1 = [IntervalPoly(P.decode(m["f1"], n)) for m in models]
+        self.R0 = [(float_down(Fraction(m["f0_remainder"][0])), float_up(Fraction(m["f0_remainder"][1])))
+                   for m in models]
+        self.R1 = [(float_down(Fraction(m["f1_remainder"][0])), float_up(Fraction(m["f1_remainder"][1])))
+                   for m in models]
+        self.p = IntervalPoly(P.decode(barrier["p"], n))
+        self.gamma_lo = float_up(Fraction(barrier["gamma"]))   # -gamma bound, rounded inward
+        self.gamma = float_down(Fraction(barrier["gamma"]))
+        self.lie = [IntervalPoly(g) for g in lie_ineqs]
+        self.target = target
+        self.n = n
+
+    def affine_parts(self, lo, hi):
+        """a = sum_i dB_i * (F0_i + R0_i), b = sum_i dB_i * (F1_i + R1_i) as intervals."""
+        N = lo.shape[0]
+        a = (np.zeros(N), np.zeros(N))
+        b = (np.zeros(N), np.zeros(N))
+        for i in range(self.n):
+            d = self.dB[i](lo, hi)
+            f0 = iadd(self.F0[i](lo, hi), (np.full(N, self.R0[i][0]), np.full(N, self.R0[i][1])))
+            f1 = iadd(self.F1[i](lo, hi), (np.full(N, self.R1[i][0]), np.full(N, self.R1[i][1])))
+            a = iadd(a, imul(d, f0))
+            b = iadd(b, imul(d, f1))
+        return a, b
+
+    def classify(self, bnn, W: WeightBox, lo, hi) -> np.ndarray:
+        """Reason code per box: 0 open, 1 'B>0', 2 'B<0', 3 'cond'/'tube', 10+j 'out:j'."""
+        N = lo.shape[0]
+        code = np.zeros(N, np.int64)
+        Blo, Bhi = self.B(lo, hi)
+        code[Blo > SAFETY] = 1
+        code[(code == 0) & (Bhi < -SAFETY)] = 2
+        for j, g in enumerate(self.lie):
+            open_ = code == 0
+            if not open_.any():
+                break
+            _, ghi = g(lo[open_], hi[open_])
+            idx = np.flatnonzero(open_)[ghi < -SAFETY]
+            code[idx] = 10 + j
+        open_ = np.flatnonzero(code == 0)
+        if open_.size:
+            l, h = lo[open_], hi[open_]
+            U = network_range(bnn, W, l, h)
+            if self.target == "state-wise":
+                a, b = self.affine_parts(l, h)
+                val = iadd(a, imul(b, U))
+                ok = val[0] > SAFETY
+            else:
+                pl, ph = self.p(l, h)
+                dlo, dhi = down(U[0] - ph), up(U[1] - pl)
+                ok = (dlo >= -self.gamma + SAFETY) & (dhi <= self.gamma - SAFETY)
+            code[open_[ok]] = 3
+        return code
+
+
+@dataclass
+class Cover:
+    root: list[tuple[float, float]]
+    nodes: list                     # preorder: ("s", dim, at) or ("l", reason)
+    leaves: int
+    complete: bool
+    open_boxes: np.ndarray | None = None
+
+
+def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_000,
+                max_depth: int = 40) -> Cover:
+    """Adaptive k-d tree, breadth first; split the widest side (relative to the root)."""
+    n = len(root)
+    rlo = np.array([a for a, _ in root], float)
+    rhi = np.array([b for _, b in root], float)
+    width0 = np.maximum(rhi - rlo, 1e-300)
+    lo, hi = rlo[None, :].copy(), rhi[None, :].copy()
+    ids = np.zeros(1, np.int64)
+    # node table: kind (0 leaf / 1 split), reason, dim, at, children
+    reason = {}
+    split = {}
+    next_id = 1
+    total = 0
+    complete = True
+    depth = 0
+    while lo.shape[0]:
+        total += lo.shape[0]
+        code = tests.classify(bnn, W, lo, hi)
+        done = code != 0
+        for k in np.flatnonzero(done):
+            reason[int(ids[k])] = int(code[k])
+        lo, hi, ids = lo[~done], hi[~done], ids[~done]
+        if not lo.shape[0]:
+            break
+        depth += 1
+        if total + 2 * lo.shape[0] > max_boxes or depth > max_depth:
+            complete = False
+            break
+        dim = np.argmax((hi - lo) / width0, axis=1)
+        rows = np.arange(lo.shape[0])
+        at = (lo[rows, dim] + hi[rows, dim]) / 2
+        left_hi, right_lo = hi.copy(), lo.copy()
+        left_hi[rows, dim] = at
+        right_lo[rows, dim] = at
+        child = next_id + 2 * rows
+        for k in range(lo.shape[0]):
+            split[int(ids[k])] = (int(dim[k]), float(at[k]), int(child[k]), int(child[k]) + 1)
+        next_id += 2 * lo.shape[0]
+        lo = np.vstack([lo, right_lo])
+        hi = np.vstack([left_hi, hi])
+        ids = np.concatenate([child, child + 1])
+    if not complete:
+        return Cover(root, [], len(reason), False, np.stack([lo, hi], 2))
+    nodes = []
+    stack = [0]
+    while stack:
+        node = stack.pop()
+        if node in split:
+            d, a, l, r = split[node]
+            nodes.append(("s", d, a))
+            stack.append(r)
+            stack.append(l)
+        else:
+            nodes.append(("l", reason[node]))
+    return Cover(root, nodes, len(reason), True)
+
+
+def reason_name(code: int, target: str) -> str:
+    if code == 1:
+        return "B>0"
+    if code == 2:
+        return "B<0"
+    if code == 3:
+        return "cond" if target == "state-wise" else "tube"
+    return f"out:{code - 10}"
+
+
+def encode_cover(cover: Cover, target: str) -> dict:
+    def q(v: float) -> str:
+        f = Fraction(v)
+        return str(f.numerator) if f.denominator == 1 else f"{f.numerator}/{f.denominator}"
+    nodes = []
+    for node in cover.nodes:
+        if node[0] == "s":
+            nodes.append(["s", node[1], q(node[2])])
+        else:
+            nodes.append(["l", reason_name(node[1], target)])
+    return {"root": [[q(a), q(b)] for a, b in cover.root], "nodes": nodes}
+
+
+# ------------------------------------------------------------------- Gaussian mass (arb)
+
+def box_mass_lower(lo_vec, hi_vec, mu, sd) -> Fraction:
+    """Rigorous lower bound of the Gaussian mass of one box (python-flint arb)."""
+    total = flint.arb(1)
+    sqrt2 = flint.arb(2).sqrt()
+    for a, b, m, s in zip(lo_vec, hi_vec, mu, sd):
+        za = (flint.arb(P.fmpq_of(a)) - flint.arb(P.fmpq_of(m))) / (flint.arb(P.fmpq_of(s)) * sqrt2)
+        zb = (flint.arb(P.fmpq_of(b)) - flint.arb(P.fmpq_of(m))) / (flint.arb(P.fmpq_of(s)) * sqrt2)
+        total *= (zb.erf() - za.erf()) / 2
+    return _arb_to_fraction_down(total)
+
+
+def _arb_to_fraction_down(x) -> Fraction:
+    """The exact binary value of an arb lower endpoint (radius 0), as a Fraction."""
+    m, e = x.lower().man_exp()
+    return Fraction(int(m)) * (Fraction(2) ** int(e))
+
+
+def radius_mass_lower(r: Fraction, k: int) -> Fraction:
+    z = flint.arb(P.fmpq_of(r)) / flint.arb(2).sqrt()
+    return _arb_to_fraction_down(z.erf() ** k)
+
+
+def cover_root(system) -> list[tuple[float, float]]:
+    box = system.lie_bounding_box()
+    if box is None:
+        raise CertsymError(f"{system.name}: the cover needs a box or ball domain")
+    return [(float_down(a), float_up(b)) for a, b in box]
+
+
+def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
+                max_boxes: int = 200_000):
+    """Largest r (bisection) for which the box mu +- r sigma verifies; returns (r, cover)."""
+    best = None
+    t0 = time.time()
+    W = weight_box(bnn, Fraction(0))
+    cover = build_cover(tests, bnn, W, root, max_boxes)
+    if not cover.complete:
+        raise NotCertified("the condition fails even for the mean weights (r = 0) on part of "
+                           "the zero level set of B; B is not a barrier for this network")
+    best = (Fraction(0), cover)
+    lo, hi = 0.0, r_max
+    for _ in range(steps):
+        mid = (lo + hi) / 2
+        r = Fraction(round(mid * 1024), 1024)
+        cover = build_cover(tests, bnn, weight_box(bnn, r), root, max_boxes)
+        log(f"  r = {float(r):.4f}: {'verified' if cover.complete else 'open'} "
+            f"({cover.leaves} leaves, {time.time() - t0:.1f} s)")
+        if cover.complete:
+            best = (r, cover)
+            lo = mid
+        else:
+            hi = mid
+    return best
+
+
+def _q(v) -> str:
+    f = Fraction(v)
+    return str(f.numerator) if f.denominator == 1 else f"{f.numerator}/{f.denominator}"
+
+
+def network_json(bnn) -> dict:
+    ex = bnn.to_json_exact()
+    fixed = None if ex["mW"] is None else {"W": ex["mW"], "b": ex["mb"]}
+    return {"fixed_layer": fixed, "mean": ex["mean"], "std": ex["std"]}
+
+
+def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=print,
+                    max_boxes: int = 200_000, r_max: float = 8.0) -> dict:
+    """Phase 2 on a phase-1 certificate: the largest verified box S = mu +- r sigma."""
+    if target not in ("state-wise", "tube"):
+        raise CertsymError(f"unknown target {target!r} (state-wise or tube)")
+    if bnn.n_bayes == 0:
+        raise CertsymError(f"{system.name}: the network has no Bayesian weights")
+    t0 = time.time()
+    lie_ineqs, _ = system.lie_region()
+    tests = LeafTests(cert["barrier"], system.n,
+                      [P.from_sympy(g, system.xs) for g in lie_ineqs], target)
+    root = cover_root(system)
+    r, cover = find_radius(tests, bnn, root, log, r_max=r_max, max_boxes=max_boxes)
+    W = weight_box(bnn, r)
+    mass = radius_mass_lower(r, bnn.n_bayes)
+    # the claim: a short decimal-free rational just below the proven bound
+    claimed = Fraction(math.floor(mass * 10 ** 6), 10 ** 6)
+    section = {
+        "target": target,
+        "network": network_json(bnn),
+        "bayes_index": [[p, i] for p, i in bnn.bayes_index],
+        "boxes": [{"radius": _q(r), "lo": [_q(v) for v in W.exact_lo],
+                   "hi": [_q(v) for v in W.exact_hi], "cover": encode_cover(cover, target)}],
+        "mass_lower_bound": _q(claimed),
+    }
+    counts = {}
+    for node in section["boxes"][0]["cover"]["nodes"]:
+        if node[0] == "l":
+            counts[node[1]] = counts.get(node[1], 0) + 1
+    stats = {"target": target, "box_radius_float": float(r), "mass_float": float(claimed),
+             "cover_leaves": cover.leaves, "leaf_reasons": counts,
+             "time_phase2_s": round(time.time() - t0, 2)}
+    return section, stats
