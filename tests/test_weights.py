@@ -1,0 +1,160 @@
+"""Phase 2: the outward-rounded numpy kernel against 300-bit mpmath, the Gaussian mass bound,
+and closed-loop simulations with time-varying weights inside (and far outside) W."""
+
+from fractions import Fraction
+from pathlib import Path
+
+import mpmath
+import numpy as np
+import pytest
+from mpmath import iv
+from contextlib import contextmanager
+
+
+@contextmanager
+def iv_prec(bits):
+    old = iv.prec
+    iv.prec = bits
+    try:
+        yield
+    finally:
+        iv.prec = old
+
+from certsym import polynomial as P
+from certsym import weights as Wt
+from certsym.controller import BNN
+from certsym.pipeline import certify_barrier
+from certsym.simulate import region_membership, sample_region, simulate
+from certsym.system import load_system
+
+BENCH = Path(__file__).resolve().parents[1] / "examples" / "benchmarks"
+
+
+def _iv(q):
+    q = Fraction(q)
+    return iv.mpf(q.numerator) / q.denominator
+
+
+def _iv_network(bnn, wlo, whi, xlo, xhi):
+    """Reference natural extension with mpmath iv (the caller sets the precision)."""
+    x = [iv.mpf([_iv(Fraction(a)).a, _iv(Fraction(b)).b]) for a, b in zip(xlo, xhi)]
+    relu = lambda v: iv.mpf([max(v.a, 0), max(v.b, 0)])
+    if bnn.mW is not None:
+        h0 = []
+        for k in range(bnn.mW.shape[1]):
+            acc = _iv(Fraction(float(bnn.mb[k])))
+            for i in range(len(x)):
+                acc = acc + x[i] * _iv(Fraction(float(bnn.mW[i, k])))
+            h0.append(relu(acc))
+    else:
+        h0 = x
+    W = lambda p, idx: iv.mpf([_iv(Fraction(float(wlo[p].reshape(-1)[idx]))).a,
+                              _iv(Fraction(float(whi[p].reshape(-1)[idx]))).b])
+    H = bnn.hidden
+    out = W("b_1", 0)
+    for j in range(H):
+        acc = W("b_0", j)
+        for i in range(len(h0)):
+            acc = acc + h0[i] * W("W_0", i * H + j)
+        out = out + relu(acc) * W("W_1", j)
+    return out
+
+
+@pytest.mark.parametrize("name", ["unstable_lds", "pendulum_all", "chesi_4d"])
+def test_numpy_kernel_encloses_300_bit_mpmath(name):
+    s = load_system(BENCH / f"{name}.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    rng = np.random.default_rng(3)
+    W = Wt.weight_box(bnn, Fraction(3, 2))
+    centers = rng.uniform(-1, 1, size=(6, s.n))
+    widths = rng.uniform(0, 0.3, size=(6, s.n))
+    lo, hi = centers - widths, centers + widths
+    ulo, uhi = Wt.network_range(bnn, W, lo, hi)
+    with iv_prec(300):
+        for k in range(len(lo)):
+            ref = _iv_network(bnn, W.lo, W.hi, lo[k], hi[k])
+            assert ulo[k] <= ref.a and uhi[k] >= ref.b
+            assert uhi[k] - ulo[k] <= (ref.b - ref.a) * (1 + 1e-9) + 1e-9   # tight
+
+
+def test_interval_poly_encloses_mpmath():
+    n = 3
+    poly = P.context(n).from_dict({(2, 0, 1): P.fmpq_of(Fraction(-1, 3)), (0, 3, 0): 7,
+                                   (1, 1, 1): P.fmpq_of(Fraction(5, 7)), (0, 0, 0): 1})
+    f = Wt.IntervalPoly(poly)
+    rng = np.random.default_rng(4)
+    lo = rng.uniform(-2, 1, size=(20, n))
+    hi = lo + rng.uniform(0, 1, size=(20, n))
+    plo, phi = f(lo, hi)
+    with iv_prec(300):
+        for k in range(20):
+            X = [iv.mpf([float(a), float(b)]) for a, b in zip(lo[k], hi[k])]
+            ref = _iv(Fraction(-1, 3)) * X[0] ** 2 * X[2] + 7 * X[1] ** 3 + \
+                _iv(Fraction(5, 7)) * X[0] * X[1] * X[2] + 1
+            assert plo[k] <= ref.a and phi[k] >= ref.b
+
+
+def test_outward_rounding_of_sums_is_needed_and_done():
+    a = (np.array([0.1]), np.array([0.1]))
+    b = (np.array([0.2]), np.array([0.2]))
+    lo, hi = Wt.iadd(a, b)
+    exact = Fraction(0.1) + Fraction(0.2)
+    assert Fraction(lo[0]) <= exact <= Fraction(hi[0]) and lo[0] < hi[0]
+
+
+def test_mass_lower_bound_is_below_and_close_to_the_truth():
+    mpmath.mp.dps = 50
+    for r, k in [(Fraction(2), 17), (Fraction(27, 10), 97), (Fraction(1, 2), 65)]:
+        lb = Wt.radius_mass_lower(r, k)
+        true = mpmath.erf(mpmath.mpf(r.numerator) / r.denominator / mpmath.sqrt(2)) ** k
+        assert mpmath.mpf(lb.numerator) / lb.denominator <= true
+        assert true - mpmath.mpf(lb.numerator) / lb.denominator < mpmath.mpf(10) ** -12
+    mu, sd = [Fraction(0)] * 3, [Fraction(1)] * 3
+    box = Wt.box_mass_lower([Fraction(-2)] * 3, [Fraction(2)] * 3, mu, sd)
+    assert abs(float(box) - Wt.radius_mass_lower(Fraction(2), 3)) < 1e-12
+
+
+@pytest.fixture(scope="module")
+def lds_full():
+    s = load_system(BENCH / "unstable_lds.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    cert = certify_barrier(s, bnn, deg_p=2, deg_B=2, log=lambda *a: None)
+    section, stats = Wt.certify_weights(cert, s, bnn, log=lambda *a: None)
+    cert["weights"] = section
+    return s, bnn, cert, stats
+
+
+def _simulate_weights(s, bnn, lo_vec, hi_vec, rng, starts, switch=0.5, t_final=12.0):
+    """Piecewise-constant weights w(t) drawn uniformly in [lo_vec, hi_vec], switched every
+    `switch` time units; True if some trajectory meets X_u."""
+    unsafe = [region_membership(r, s.xs, tol=0) for r in s.unsafe]
+    n_sw = int(t_final / switch) + 1
+    for x0 in starts:
+        ws = rng.uniform(lo_vec, hi_vec, size=(n_sw, len(lo_vec)))
+        params = [bnn.params_from_vector(w) for w in ws]
+        control = lambda t, x: bnn.forward(x[None], params[min(int(t / switch), n_sw - 1)])[0]
+        _, X = simulate(s, control, x0, t_final)
+        if any(m(X).any() for m in unsafe):
+            return True
+    return False
+
+
+def test_weights_inside_W_never_reach_unsafe(lds_full):
+    s, bnn, cert, stats = lds_full
+    assert stats["box_radius_float"] > 1.0
+    box = cert["weights"]["boxes"][0]
+    lo = np.array([float(Fraction(v)) for v in box["lo"]])
+    hi = np.array([float(Fraction(v)) for v in box["hi"]])
+    rng = np.random.default_rng(5)
+    starts = np.vstack([sample_region(s.initial, rng, 10),
+                        [[a, b] for a in (-0.4, 0.4) for b in (-0.4, 0.4)]])
+    assert not _simulate_weights(s, bnn, lo, hi, rng, starts)
+
+
+def test_weights_far_outside_W_find_violations(lds_full):
+    """The falsifier is not vacuous: far outside W (r = 12) some trajectory leaves safely."""
+    s, bnn, cert, stats = lds_full
+    mu, sd = bnn.mean_vector(), bnn.std_vector()
+    rng = np.random.default_rng(6)
+    starts = [[a, b] for a in (-0.4, 0.4) for b in (-0.4, 0.4)]
+    assert _simulate_weights(s, bnn, mu - 12 * sd, mu + 12 * sd, rng, starts * 5, switch=3.0)
