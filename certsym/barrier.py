@@ -30,6 +30,7 @@ from .system import System
 from .taylor import affine_in_control, taylor_model
 
 T_MIN = 1e-4          # the margin the level-set condition keeps while gamma grows
+TS_HARD = 1e-3        # set margin (B(theta_c) = 1 units) the decoupled B step keeps
 
 
 def even_ceil(d: int) -> int:
@@ -223,10 +224,14 @@ class Search:
             grads.append(LinPoly(codes, cols, vals))
         return grads
 
-    def step_B(self, lambdas: list[FixedPoly], gamma: float):
-        """lambda fixed: maximize min(t_sets, t_lie) over B (normalized B(theta_c) = 1).
+    def step_B(self, lambdas: list[FixedPoly], gamma: float, ts_min: float | None = None):
+        """lambda fixed: a B step (normalized B(theta_c) = 1, margins capped at 1).
 
-        Returns (B, t_sets, t_lie): the margins of the set claims and of the Lie claims.
+        Balanced (ts_min None): maximize min(t_sets, t_lie). Decoupled (ts_min given): the set
+        claims are hard constraints with margin >= ts_min and only t_lie is maximized. The set
+        claims do not involve lambda, so they can always be met; keeping them hard stops the
+        alternation from trading the Lie margin against the set margins (where it stalls).
+        Returns (B, t_sets, t_lie).
         """
         prob, n = self.prob, self.n
         prog = SOSProgram(n)
@@ -245,8 +250,9 @@ class Search:
         b = bblock.var
         t = cp.Variable()
         mono = np.array([np.prod(np.power(prob.theta_center_y, e)) for e in self.B_basis])
-        extra = [mono @ b == 1, t <= sblock.var[0], t <= lblock.var[0], sblock.var <= 1,
+        extra = [mono @ b == 1, t <= lblock.var[0], sblock.var <= 1,
                  lblock.var <= 1, cp.norm(b, "inf") <= 1e3]
+        extra.append(t <= sblock.var[0] if ts_min is None else sblock.var[0] >= ts_min)
         base = prog.problem(cp.Maximize(t))
         problem = cp.Problem(base.objective, base.constraints + extra)
         self.solves += 1
@@ -315,9 +321,15 @@ class Search:
         g = float(gblock.var.value[0]) if gamma is None else gamma
         return lambdas, g, float(tblock.var.value[0])
 
-    def run(self, max_rounds: int = 12, gamma_rounds: int = 8):
+    def run(self, max_rounds: int = 40, gamma_rounds: int = 30, time_budget: float = 40.0):
         """Candidates (B, gamma), best gamma first: feasibility at gamma = 0 by alternation,
-        then gamma grown by coordinate ascent. Each is only a hint for the exact stage."""
+        then gamma grown by coordinate ascent. Each is only a hint for the exact stage.
+
+        `time_budget` (seconds) bounds the alternation and the gamma growth: when it is used
+        up, the search stops with what it has (a feasible B at gamma = 0 is still required).
+        """
+        t_start = time.time()
+        over = lambda: time.time() - t_start > time_budget
         best = None
         for c0 in (-1.0, -0.1, 0.0, 0.1):
             lam = [FixedPoly(np.zeros(1, np.int64), np.array([c0]))] * len(self.prob.vertices)
@@ -332,7 +344,69 @@ class Search:
                                f"(deg B = {self.prob.deg_B}); the problem may be infeasible")
         B, ts, tl, lambdas = best
         rounds = 0
-        while min(ts, tl) <= T_MIN and rounds < max_rounds:
+        if min(ts, tl) <= T_MIN:
+            B, ts, tl, lambdas, rounds, why = self._alternate(B, ts, tl, lambdas, max_rounds,
+                                                              over)
+            if min(ts, tl) <= T_MIN:
+                raise NotCertified(
+                    f"no barrier of degree {self.prob.deg_B} found even for gamma = 0: the "
+                    f"alternation {why} with margins {ts:.3g} (Theta/X_u) and {tl:.3g} "
+                    f"(level set) after {rounds} rounds")
+        candidates = [(B, 0.0)]
+        best_g, factor = 0.0, 2.0
+        for r in range(gamma_rounds):
+            if over():
+                self.log(f"  gamma growth stopped: time budget {time_budget:g} s used up")
+                break
+            lam_new, g, _ = self.step_lambda(B, None, T_MIN)
+            if lam_new is None:
+                break
+            self.log(f"  gamma round {r + 1}: lambda step, gamma = {g:.4g}")
+            candidates.append((B, g))
+            grew = g > best_g * (1 + 2e-3) + 1e-9
+            best_g = max(best_g, g)
+            # B step at a larger gamma with these lambdas (it often has far more room than
+            # the lambda step shows); on failure shrink the factor, finally re-centre at g
+            step = None
+            while factor > 1.02:
+                if over():
+                    break
+                target = best_g * factor
+                B_new, ts, tl = self.step_B(lam_new, target)
+                self.log(f"      try B step at gamma {target:.4g}: margins {ts:.3g}, {tl:.3g}")
+                if B_new is not None and min(ts, tl) > 10 * T_MIN:
+                    step = (B_new, target, ts, tl)
+                    factor = min(1 + 2 * (factor - 1), 4.0)
+                    break
+                factor = 1 + (factor - 1) / 3
+            if step is None:
+                if not grew:
+                    break
+                B_new, ts, tl = self.step_B(lam_new, 0.995 * g)
+                if B_new is None or min(ts, tl) <= T_MIN:
+                    break
+                step = (B_new, 0.995 * g, ts, tl)
+                factor = 1.1
+            B, g_b, ts, tl = step
+            self.log(f"    B step at gamma {g_b:.4g}: margins sets {ts:.3g}, level set {tl:.3g}")
+            candidates.append((B, g_b))
+            best_g = max(best_g, g_b)
+        return sorted(candidates, key=lambda c: -c[1])
+
+    def _alternate(self, B, ts, tl, lambdas, max_rounds, over):
+        """Feasibility at gamma = 0: lambda steps (B fixed, maximize the level-set margin)
+        alternating with decoupled B steps (set margins >= TS_HARD kept hard, maximize the
+        level-set margin), so the level-set margin never decreases once the sets hold.
+        Ends with one balanced B step that re-centres the feasible B.
+        Returns (B, ts, tl, lambdas, rounds, why-it-stopped)."""
+        rounds, why, history = 0, "stalled", []
+        while True:
+            if rounds >= max_rounds:
+                why = f"reached its round limit {max_rounds}"
+                break
+            if over():
+                why = "ran out of its time budget"
+                break
             rounds += 1
             lam_new, _, tl_new = self.step_lambda(B, 0.0, None)
             if lam_new is not None and tl_new > tl:
@@ -340,33 +414,29 @@ class Search:
                 self.log(f"  round {rounds}: lambda step, level-set margin {tl:.3g}")
             if min(ts, tl) > T_MIN:
                 break
-            B_new, ts_new, tl_new = self.step_B(lambdas, 0.0)
-            if B_new is None or min(ts_new, tl_new) <= min(ts, tl) + 1e-7:
-                self.log(f"  round {rounds}: B step stalled (margins {ts_new:.3g}, {tl_new:.3g})")
+            B_new, ts_new, tl_new = self.step_B(lambdas, 0.0, ts_min=TS_HARD)
+            if B_new is None:
+                self.log(f"  round {rounds}: decoupled B step failed")
                 break
             B, ts, tl = B_new, ts_new, tl_new
             self.log(f"  round {rounds}: B step, margins sets {ts:.3g}, level set {tl:.3g}")
-        if min(ts, tl) <= T_MIN:
-            raise NotCertified(
-                f"no barrier of degree {self.prob.deg_B} found even for gamma = 0: the "
-                f"alternation stalled with margins {ts:.3g} (Theta/X_u) and {tl:.3g} (level set) "
-                f"after {rounds} rounds")
-        candidates = [(B, 0.0)]
-        for r in range(gamma_rounds):
-            lam_new, g, _ = self.step_lambda(B, None, T_MIN)
-            if lam_new is None:
+            if min(ts, tl) > T_MIN:
                 break
-            self.log(f"  gamma round {r + 1}: gamma = {g:.4g}")
-            grew = g > candidates[-1][1] * (1 + 1e-3) + 1e-9
-            candidates.append((B, g))
-            if not grew:
-                break
-            B_new, ts, tl = self.step_B(lam_new, 0.995 * g)
-            if B_new is None or min(ts, tl) <= T_MIN:
-                break
-            B = B_new
-            candidates.append((B, 0.995 * g))
-        return sorted(candidates, key=lambda c: -c[1])
+            history.append(tl)
+            if len(history) >= 4:
+                # average progress of the last three rounds; stop when it cannot plausibly
+                # reach a positive margin within the remaining rounds
+                rate = (history[-1] - history[-4]) / 3
+                if rate <= 1e-6 * max(1.0, abs(tl)) or \
+                        tl + rate * (max_rounds - rounds) < T_MIN:
+                    why = f"stalled (level-set margin improving by {rate:.2g} per round)"
+                    break
+        if min(ts, tl) > T_MIN:
+            B_c, ts_c, tl_c = self.step_B(lambdas, 0.0)
+            if B_c is not None and min(ts_c, tl_c) > min(ts, tl):
+                B, ts, tl = B_c, ts_c, tl_c
+                self.log(f"  re-centred B: margins sets {ts:.3g}, level set {tl:.3g}")
+        return B, ts, tl, lambdas, rounds, why
 
 
 def _mul(a: FixedPoly, b: FixedPoly) -> FixedPoly:

@@ -26,7 +26,18 @@ ACCEPT means that all of the following were verified:
 6. With `--system FILE`: the sha256 of the TOML file and of the weights NPZ it names match
    `barrier.system.sha256`, and the TOML's name, title, states, control, dynamics, domain,
    initial and unsafe tables equal the raw strings in the certificate.
-A `weights` section (phase 2) cannot be verified yet and makes the certificate REJECT.
+7. `weights` (phase 2), when present: the network is well formed (shapes fit the states, exact
+   rationals, std >= 0) and `bayes_index` lists exactly its entries with std > 0, in order;
+   with `--system FILE`, the NPZ the file names holds exactly these means and stds (every
+   float as its exact binary value; a missing dP is 0, a 0-d dP applies to every entry). Every
+   weight box has one bound pair per Bayesian weight, lo <= hi, and with a radius r >= 0
+   exactly mean -+ r*std; the boxes have pairwise disjoint interiors. Every box's cover is a
+   binary tree (preorder, splits strictly inside) whose root contains the Lie bounding box,
+   and each leaf's reason holds in outward-rounded interval arithmetic (mpmath, 53 bits):
+   B > 0, B < 0, a Lie-region inequality < 0, or the condition of the target (`cond`:
+   lower(A + Bb*U) > 0; `tube`: U - p inside [-gamma, gamma]) with U the interval forward
+   pass over the leaf and the weight box. The claimed mass does not exceed the lower end of
+   sum_boxes prod_k (erf(z_hi) - erf(z_lo)) / 2 computed in arb.
 
 Usage: python -m certsym.checker FILE [--system TOML] [--json]   (exit 0 ACCEPT, 1 REJECT)
 """
@@ -54,6 +65,7 @@ import mpmath
 import numpy as np
 import sympy
 from mpmath import iv, libmp
+from mpmath.libmp import libmpi
 
 BOX_BUDGET = 200_000  # boxes one remainder claim may use before it is rejected
 BFS_BOXES = 4096  # of which the first are taken breadth first
@@ -669,9 +681,430 @@ def _coverage(P: Problem, gamma: Fraction, seen: dict, reasons: list) -> None:
             reasons.append(f"claims[{k}] is not a required claim (lie vertex outside the required set)")
 
 
-def _check_weights(cert, P: Problem, reasons: list) -> None:
-    """Phase 2 (`weights`): not verified by this checker version."""
-    reasons.append("weights section present but this checker version cannot verify it")
+# ----------------------------------------------------------------------------- phase 2: weights
+#
+# Leaf boxes are evaluated with mpmath's interval arithmetic on raw endpoint pairs (the
+# functions mpmath.iv uses internally: mpi_add, mpi_mul, mpi_pow_int), at IV_PREC bits and
+# outward rounded; every rational is enclosed by rounding its two ends down and up. Working
+# on raw pairs skips the object overhead of iv.mpf, which matters at ~50,000 leaves.
+
+PARAMS = ("W_0", "b_0", "W_1", "b_1")
+NPZ_KEYS = {"mW", "mb"} | {"m" + p for p in PARAMS} | {"d" + p for p in PARAMS}
+IV_PREC = 53
+LEAF_FAILURES = 20  # failing leaves reported per weight box before its cover check stops
+MASS_PREC = 128  # arb working precision of the mass bound
+_ZERO = (libmp.fzero, libmp.fzero)
+_iadd, _isub, _imul, _ipow = libmpi.mpi_add, libmpi.mpi_sub, libmpi.mpi_mul, libmpi.mpi_pow_int
+_REASON = re.compile(r"B>0|B<0|cond|tube|out:(0|[1-9][0-9]*)")
+
+
+def rat_interval(q: Fraction) -> tuple:
+    """The raw mpmath interval [round_down(q), round_up(q)] (IV_PREC bits): it contains q."""
+    p, d = q.numerator, q.denominator
+    return (libmp.from_rational(p, d, IV_PREC, libmp.round_floor),
+            libmp.from_rational(p, d, IV_PREC, libmp.round_ceiling))
+
+
+def span_interval(a: Fraction, b: Fraction) -> tuple:
+    """The raw mpmath interval [round_down(a), round_up(b)]: it contains [a, b]."""
+    return rat_interval(a)[0], rat_interval(b)[1]
+
+
+def _frac(x) -> Fraction:
+    """The exact value of a finite raw mpf."""
+    return Fraction(*libmp.to_rational(x))
+
+
+def _relu(z: tuple) -> tuple:
+    a, b = z
+    return (a if libmp.mpf_sign(a) >= 0 else libmp.fzero, b if libmp.mpf_sign(b) >= 0 else libmp.fzero)
+
+
+class Powers:
+    """The power ranges X_i^k one leaf test needs, each computed once per leaf (mpi_pow_int:
+    exact range of the power, even powers >= 0)."""
+
+    def __init__(self):
+        self.pairs: list = []
+        self.slot: dict = {}
+
+    def index(self, i: int, k: int) -> int:
+        if (i, k) not in self.slot:
+            self.slot[(i, k)] = len(self.pairs)
+            self.pairs.append((i, k))
+        return self.slot[(i, k)]
+
+    def compute(self, X: list) -> list:
+        return [X[i] if k == 1 else _ipow(X[i], k, IV_PREC) for i, k in self.pairs]
+
+
+def iv_poly(poly, powers: Powers) -> list:
+    """Compile an exact fmpq_mpoly into [(coefficient interval, power slots)], terms sorted by
+    exponent vector (the order of the certificate's POLY lists), zero coefficients dropped."""
+    terms = sorted((tuple(int(e) for e in m), Fraction(int(c.p), int(c.q))) for m, c in poly.to_dict().items())
+    return [(rat_interval(c), tuple(powers.index(i, k) for i, k in enumerate(m) if k)) for m, c in terms if c]
+
+
+def iv_eval(terms: list, pw: list) -> tuple:
+    """Natural interval extension: 0 + sum over terms of ((c * X_i1^k1) * X_i2^k2) * ..."""
+    acc = _ZERO
+    for c, slots in terms:
+        t = c
+        for s in slots:
+            t = _imul(t, pw[s], IV_PREC)
+        acc = _iadd(acc, t, IV_PREC)
+    return acc
+
+
+class Network:
+    """The certificate's network: exact parameters (flat, row-major) and the Bayesian index."""
+
+
+def _matrix(v, what: str, rows: int | None, cols: int | None) -> list:
+    v = lst(v, what, rows)
+    if not v:
+        raise Malformed(f"{what}: expected at least one row")
+    cols = len(lst(v[0], f"{what}[0]")) if cols is None else cols
+    if cols < 1:
+        raise Malformed(f"{what}: expected at least one column")
+    return [[rat(s, f"{what}[{i}][{j}]") for j, s in enumerate(lst(row, f"{what}[{i}]", cols))]
+            for i, row in enumerate(v)]
+
+
+def _vector(v, what: str, n: int | None) -> list:
+    v = lst(v, what, n)
+    if not v:
+        raise Malformed(f"{what}: expected at least one entry")
+    return [rat(s, f"{what}[{i}]") for i, s in enumerate(v)]
+
+
+def parse_network(v, n: int) -> Network:
+    """weights.network: shapes consistent with the n states, rational entries, std >= 0."""
+    v = dct(v, "weights.network", ("fixed_layer", "mean", "std"))
+    N = Network()
+    N.fixed = None
+    if v["fixed_layer"] is not None:
+        fl = dct(v["fixed_layer"], "weights.network.fixed_layer", ("W", "b"))
+        W = _matrix(fl["W"], "weights.network.fixed_layer.W", n, None)
+        N.fixed = (W, _vector(fl["b"], "weights.network.fixed_layer.b", len(W[0])))
+    n_in = n if N.fixed is None else len(N.fixed[1])
+    N.mean, N.std, N.shape = {}, {}, {}
+    for part in ("mean", "std"):
+        d = dct(v[part], f"weights.network.{part}", PARAMS)
+        w = f"weights.network.{part}"
+        W0 = _matrix(d["W_0"], f"{w}.W_0", n_in, N.shape["W_0"][1] if "W_0" in N.shape else None)
+        H = len(W0[0])
+        arrays = {"W_0": W0, "b_0": [_vector(d["b_0"], f"{w}.b_0", H)],
+                  "W_1": _matrix(d["W_1"], f"{w}.W_1", H, 1), "b_1": [_vector(d["b_1"], f"{w}.b_1", 1)]}
+        N.shape.update({"W_0": (n_in, H), "b_0": (H,), "W_1": (H, 1), "b_1": (1,)})
+        getattr(N, part).update({p: [q for row in a for q in row] for p, a in arrays.items()})
+    N.n_in, N.H = n_in, N.shape["W_0"][1]
+    for p in PARAMS:
+        if any(s < 0 for s in N.std[p]):
+            raise Malformed(f"weights.network.std.{p}: negative standard deviation")
+    N.bayes = [(p, k) for p in PARAMS for k, s in enumerate(N.std[p]) if s > 0]
+    return N
+
+
+def _check_npz(N: Network, path: str, reasons: list) -> None:
+    """The NPZ file holds exactly the certificate's network (each float as its exact value)."""
+    what = f"weights file {path}"
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            raw = {k: np.asarray(npz[k]) for k in npz.files}
+    except Exception as exc:  # noqa: BLE001  (numpy raises many kinds on a bad file)
+        reasons.append(f"{what}: cannot read as NPZ ({type(exc).__name__}: {exc})")
+        return
+    if set(raw) - NPZ_KEYS:
+        reasons.append(f"{what}: unexpected keys {sorted(set(raw) - NPZ_KEYS)}")
+        return
+
+    def exact(key):
+        a = raw[key]
+        if a.dtype.kind not in "fiu" or (a.dtype.kind == "f" and a.dtype.itemsize > 8):
+            raise Malformed(f"{what}: key {key!r} has dtype {a.dtype}")
+        try:
+            return a.shape, [Fraction(x) for x in a.ravel().tolist()]  # floats convert exactly
+        except (ValueError, OverflowError):
+            raise Malformed(f"{what}: key {key!r} holds NaN or infinite values") from None
+
+    try:
+        if ("mW" in raw or "mb" in raw) != (N.fixed is not None):
+            reasons.append(f"{what}: the fixed layer (mW, mb) is " + ("absent" if N.fixed is not None else "present")
+                           + " in the file but " + ("present" if N.fixed is not None else "absent") + " in the certificate")
+        elif N.fixed is not None:
+            for key, want, vals in (("mW", (len(N.fixed[0]), N.n_in), [q for row in N.fixed[0] for q in row]),
+                                    ("mb", (N.n_in,), N.fixed[1])):
+                if key not in raw:
+                    reasons.append(f"{what}: key {key!r} missing")
+                    continue
+                shape, got = exact(key)
+                if shape != want or got != vals:
+                    reasons.append(f"{what}: {key} differs from weights.network.fixed_layer")
+        for p in PARAMS:
+            if "m" + p not in raw:
+                reasons.append(f"{what}: key 'm{p}' missing")
+                continue
+            shape, got = exact("m" + p)
+            if shape != N.shape[p] or got != N.mean[p]:
+                reasons.append(f"{what}: m{p} differs from weights.network.mean.{p}")
+            if "d" + p not in raw:
+                shape, sd = N.shape[p], [Fraction(0)] * len(N.std[p])
+            else:
+                shape, sd = exact("d" + p)
+                if shape == ():  # a scalar std applies to every entry
+                    shape, sd = N.shape[p], sd * len(N.std[p])
+            if shape != N.shape[p] or sd != N.std[p]:
+                reasons.append(f"{what}: d{p} differs from weights.network.std.{p}")
+    except Malformed as exc:
+        reasons.append(str(exc))
+
+
+def iv_network(N: Network, lo: list, hi: list) -> dict:
+    """Interval parameters of one weight box: [lo_k, hi_k] for Bayesian weight k, else the mean."""
+    out = {p: [rat_interval(q) for q in N.mean[p]] for p in PARAMS}
+    for (p, f), a, b in zip(N.bayes, lo, hi):
+        out[p][f] = span_interval(a, b)
+    if N.fixed is not None:
+        out["mW"] = [[rat_interval(q) for q in row] for row in N.fixed[0]]
+        out["mb"] = [rat_interval(q) for q in N.fixed[1]]
+    return out
+
+
+def iv_forward(N: Network, Wiv: dict, X: list) -> tuple:
+    """U = b1 + sum_j h1_j W1_j, h1 = relu(b0_j + sum_i h0_i W0_ij), h0 = relu(mb + x mW) or x."""
+    if N.fixed is not None:
+        mW, h0 = Wiv["mW"], []
+        for k, z in enumerate(Wiv["mb"]):
+            for i, x in enumerate(X):
+                z = _iadd(z, _imul(x, mW[i][k], IV_PREC), IV_PREC)
+            h0.append(_relu(z))
+    else:
+        h0 = X
+    W0, b0, W1 = Wiv["W_0"], Wiv["b_0"], Wiv["W_1"]
+    H = len(b0)
+    U = Wiv["b_1"][0]
+    for j in range(H):
+        z = b0[j]
+        for i, h in enumerate(h0):
+            z = _iadd(z, _imul(h, W0[i * H + j], IV_PREC), IV_PREC)
+        h = _relu(z)
+        if h != _ZERO:  # adding the product 0 would give U again
+            U = _iadd(U, _imul(h, W1[j], IV_PREC), IV_PREC)
+    return U
+
+
+class LeafTests:
+    """The discharge test of every REASON, compiled once: leaf(X) -> None if it holds, else why."""
+
+    def __init__(self, P: Problem, N: Network, target: str):
+        self.N, self.target, self.gamma = N, target, P.gamma
+        n = P.S.n
+        self.pB = Powers()
+        self.B = iv_poly(P.B, self.pB)
+        self.lie = []
+        for g in P.lie[0]:
+            pw = Powers()
+            self.lie.append((pw, iv_poly(g, pw)))
+        self.pc = Powers()  # cond: dB, F0, F1; tube: p
+        if target == "state-wise":
+            self.parts = [(iv_poly(P.dB[i], self.pc), iv_poly(P.F0[i], self.pc), iv_poly(P.F1[i], self.pc),
+                           span_interval(P.delta0[i][0], P.delta0[i][-1]),
+                           span_interval(P.delta1[i][0], P.delta1[i][-1])) for i in range(n)]
+        else:
+            self.p = iv_poly(P.p, self.pc)
+
+    def check(self, reason: str, X: list, Wiv) -> str | None:
+        if reason in ("B>0", "B<0"):
+            lo, hi = iv_eval(self.B, self.pB.compute(X))
+            if reason == "B>0":
+                return None if libmp.mpf_sign(lo) > 0 else f"lower(B(X)) = {libmp.to_str(lo, 8)} is not > 0"
+            return None if libmp.mpf_sign(hi) < 0 else f"upper(B(X)) = {libmp.to_str(hi, 8)} is not < 0"
+        if reason.startswith("out:"):
+            j = int(reason[4:])
+            pw, g = self.lie[j]
+            hi = iv_eval(g, pw.compute(X))[1]
+            return None if libmp.mpf_sign(hi) < 0 else f"upper(g_{j}(X)) = {libmp.to_str(hi, 8)} is not < 0"
+        pw = self.pc.compute(X)
+        U = iv_forward(self.N, Wiv, X)
+        if reason == "cond":
+            A = Bb = _ZERO
+            for dB, F0, F1, R0, R1 in self.parts:
+                D = iv_eval(dB, pw)
+                A = _iadd(A, _imul(D, _iadd(iv_eval(F0, pw), R0, IV_PREC), IV_PREC), IV_PREC)
+                Bb = _iadd(Bb, _imul(D, _iadd(iv_eval(F1, pw), R1, IV_PREC), IV_PREC), IV_PREC)
+            lo = _iadd(A, _imul(Bb, U, IV_PREC), IV_PREC)[0]
+            return None if libmp.mpf_sign(lo) > 0 else f"lower(A + Bb*U) = {libmp.to_str(lo, 8)} is not > 0"
+        lo, hi = _isub(U, iv_eval(self.p, pw), IV_PREC)
+        if -self.gamma <= _frac(lo) and _frac(hi) <= self.gamma:
+            return None
+        return f"U - p(X) in [{libmp.to_str(lo, 8)}, {libmp.to_str(hi, 8)}] is not inside [-gamma, gamma]"
+
+
+def parse_cover(v, bbox, n: int, n_lie: int, target: str, what: str) -> list:
+    """COVER -> the leaves [(box, reason)], box a tuple of (lo, hi, raw lo down, raw hi up)."""
+    v = dct(v, what, ("root", "nodes"))
+    root = [interval(b, f"{what}.root[{i}]") for i, b in enumerate(lst(v["root"], f"{what}.root", n))]
+    for i, ((a, b), (c, d)) in enumerate(zip(root, bbox)):
+        if a > c or b < d:
+            raise Malformed(f"{what}.root does not contain the Lie bounding box in coordinate {i} "
+                            f"([{a}, {b}] vs [{c}, {d}])")
+    nodes = lst(v["nodes"], f"{what}.nodes")
+    stack = [tuple((a, b) + span_interval(a, b) for a, b in root)]
+    leaves = []
+    ok_reasons = {"B>0", "B<0", "cond" if target == "state-wise" else "tube"}
+    for k, node in enumerate(nodes):
+        w = f"{what}.nodes[{k}]"
+        if not stack:
+            raise Malformed(f"{w}: the tree is already complete ({len(nodes) - k} nodes too many)")
+        box = stack.pop()
+        if not isinstance(node, list) or not node or node[0] not in ("s", "l"):
+            raise Malformed(f"{w}: expected [\"s\", dim, \"at\"] or [\"l\", reason], got {node!r:.80}")
+        if node[0] == "s":
+            _, d, at = lst(node, w, 3)
+            d = integer(d, f"{w} dimension", 0, n - 1)
+            at = rat(at, f"{w} split point")
+            a, b, ra, rb = box[d]
+            if not a < at < b:
+                raise Malformed(f"{w}: split point {at} not inside ({a}, {b}) in coordinate {d}")
+            ia = rat_interval(at)
+            stack.append(box[:d] + ((at, b, ia[0], rb),) + box[d + 1:])  # right, taken second
+            stack.append(box[:d] + ((a, at, ra, ia[1]),) + box[d + 1:])
+        else:
+            _, reason = lst(node, w, 2)
+            if not isinstance(reason, str) or not _REASON.fullmatch(reason):
+                raise Malformed(f"{w}: unknown reason {reason!r:.80}")
+            if reason.startswith("out:") and int(reason[4:]) >= n_lie:
+                raise Malformed(f"{w}: {reason}: the Lie region has {n_lie} inequalities")
+            if not reason.startswith("out:") and reason not in ok_reasons:
+                raise Malformed(f"{w}: reason {reason!r} is not allowed with target {target!r}")
+            leaves.append((box, reason))
+    if stack:
+        raise Malformed(f"{what}.nodes: the tree is incomplete ({len(stack)} subtrees missing)")
+    return leaves
+
+
+def _box_text(box) -> str:
+    return "[" + ", ".join(f"[{float(a):.6g}, {float(b):.6g}]" for a, b, _, _ in box) + "]"
+
+
+def mass_lower(N: Network, boxes: list):
+    """Lower endpoint (a Fraction) of sum_boxes prod_k (erf(z_hi) - erf(z_lo)) / 2 in arb,
+    z = (bound - mu_k) / (sigma_k sqrt 2), each (bound - mu_k) / sigma_k an exact fmpq."""
+    mu = [N.mean[p][f] for p, f in N.bayes]
+    sd = [N.std[p][f] for p, f in N.bayes]
+    old = flint.ctx.prec
+    flint.ctx.prec = MASS_PREC
+    try:
+        sqrt2 = flint.arb(2).sqrt()
+
+        def z(q, m, s):  # (q - m) / (s sqrt 2), the quotient (q - m) / s exact
+            t = (q - m) / s
+            return flint.arb(flint.fmpq(t.numerator, t.denominator)) / sqrt2
+
+        total = flint.arb(0)
+        for lo, hi in boxes:
+            prod = flint.arb(1)
+            for a, b, m, s in zip(lo, hi, mu, sd):
+                prod *= (z(b, m, s).erf() - z(a, m, s).erf()) / 2
+            total += prod
+        man, exp = total.lower().man_exp()
+        return Fraction(int(man)) * Fraction(2) ** int(exp)
+    finally:
+        flint.ctx.prec = old
+
+
+def _decimal_down(q: Fraction, sig: int = 20) -> str:
+    """max(q, 0) rounded down to sig significant digits, as a decimal string."""
+    if q <= 0:
+        return "0"
+    e = math.floor(math.log10(q.numerator) - math.log10(q.denominator))
+    while Fraction(10) ** e > q:
+        e -= 1
+    while Fraction(10) ** (e + 1) <= q:
+        e += 1
+    shift = sig - 1 - e  # decimal places kept
+    k = math.floor(q * Fraction(10) ** shift)
+    if shift <= 0:
+        return str(k * 10**-shift)
+    if e >= -4:
+        d = str(k).rjust(shift + 1, "0")
+        return (d[:-shift] + "." + d[-shift:]).rstrip("0").rstrip(".")
+    d = str(k)
+    return (d[0] + "." + d[1:]).rstrip("0").rstrip(".") + f"e{e}"
+
+
+def _check_weights(cert, P: Problem, reasons: list, info: dict, npz_path: str | None = None) -> None:
+    """Phase 2: network (and NPZ), weight boxes, one cover per box, the Gaussian mass."""
+    w = dct(cert["weights"], "weights", ("target", "network", "bayes_index", "boxes", "mass_lower_bound"))
+    boxes = lst(w["boxes"], "weights.boxes")
+    if boxes and isinstance(boxes[0], dict) and isinstance(boxes[0].get("radius"), str):
+        info["box_radius"] = boxes[0]["radius"]
+    target = w["target"]
+    if target not in ("state-wise", "tube"):
+        raise Malformed(f"weights.target: expected 'state-wise' or 'tube', got {target!r:.80}")
+    N = parse_network(w["network"], P.S.n)
+    index = lst(w["bayes_index"], "weights.bayes_index")
+    for k, e in enumerate(index):
+        e = lst(e, f"weights.bayes_index[{k}]", 2)
+        if e[0] not in PARAMS or type(e[1]) is not int:
+            raise Malformed(f"weights.bayes_index[{k}]: expected [parameter name, flat index], got {e!r:.80}")
+    if [tuple(e) for e in index] != N.bayes:
+        raise Malformed(f"weights.bayes_index: must list the {len(N.bayes)} entries with std > 0 "
+                        "(W_0 row-major, b_0, W_1, b_1), in order")
+    if npz_path is not None:
+        _check_npz(N, npz_path, reasons)
+    K = len(N.bayes)
+    mu = [N.mean[p][f] for p, f in N.bayes]
+    sd = [N.std[p][f] for p, f in N.bayes]
+    if not boxes:
+        raise Malformed("weights.boxes: expected at least one box")
+    claim = rat(w["mass_lower_bound"], "weights.mass_lower_bound")
+    if claim < 0:
+        raise Malformed(f"weights.mass_lower_bound {claim} < 0")
+    if P.bbox is None:
+        raise Malformed("weights: the cover needs the Lie bounding box, and this domain has none")
+    tests = LeafTests(P, N, target)
+    parsed = []
+    for b, box in enumerate(boxes):
+        wb = f"weights.boxes[{b}]"
+        box = dct(box, wb, ("lo", "hi", "cover"))
+        lo = [rat(s, f"{wb}.lo[{k}]") for k, s in enumerate(lst(box["lo"], f"{wb}.lo", K))]
+        hi = [rat(s, f"{wb}.hi[{k}]") for k, s in enumerate(lst(box["hi"], f"{wb}.hi", K))]
+        bad = [k for k in range(K) if lo[k] > hi[k]]
+        if bad:
+            raise Malformed(f"{wb}: empty in Bayesian weight {bad[0]} (lo > hi)")
+        if "radius" in box:
+            r = rat(box["radius"], f"{wb}.radius")
+            if r < 0:
+                raise Malformed(f"{wb}.radius {r} < 0")
+            bad = [k for k in range(K) if lo[k] != mu[k] - r * sd[k] or hi[k] != mu[k] + r * sd[k]]
+            if bad:
+                reasons.append(f"{wb}: lo, hi differ from mean -+ {r}*std at Bayesian weight {bad[0]}"
+                               + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""))
+        parsed.append((lo, hi))
+        leaves = parse_cover(box["cover"], P.bbox, P.S.n, len(P.lie[0]), target, f"{wb}.cover")
+        Wiv = iv_network(N, lo, hi)
+        failed = 0
+        for k, (X, reason) in enumerate(leaves):
+            why = tests.check(reason, [(c[2], c[3]) for c in X], Wiv)
+            if why is not None:
+                failed += 1
+                reasons.append(f"{wb}.cover: leaf {k} ({reason!r}) on {_box_text(X)} fails: {why}")
+                if failed == LEAF_FAILURES:
+                    reasons.append(f"{wb}.cover: stopped after {failed} failing leaves "
+                                   f"({len(leaves) - k - 1} leaves not checked)")
+                    break
+    for a, b in itertools.combinations(range(len(parsed)), 2):
+        (la, ha), (lb, hb) = parsed[a], parsed[b]
+        if not any(ha[k] <= lb[k] or hb[k] <= la[k] for k in range(K)):
+            reasons.append(f"weights.boxes[{a}] and weights.boxes[{b}] overlap (their interiors intersect)")
+    bound = mass_lower(N, parsed)
+    info["mass_recomputed"] = _decimal_down(bound)
+    if claim > 0 and claim > bound:
+        reasons.append(f"weights.mass_lower_bound {claim} exceeds the recomputed lower bound "
+                       f"{_decimal_down(bound)}")
+    info["mass_claim"] = w["mass_lower_bound"]
 
 
 def _check(cert, system_path, reasons: list, info: dict, budget: int) -> None:
@@ -686,11 +1119,12 @@ def _check(cert, system_path, reasons: list, info: dict, budget: int) -> None:
     if isinstance(barrier["system"], dict) and isinstance(barrier["system"].get("name"), str):
         info["system"] = barrier["system"]["name"]
     P = _system(barrier["system"])
+    npz_path = None
     if system_path is not None:
-        _check_system_file(barrier["system"], system_path, reasons)
+        npz_path = _check_system_file(barrier["system"], system_path, reasons)
     _sets(P, barrier, reasons)
     S = P.S
-    gamma = rat(barrier["gamma"], "barrier.gamma")
+    P.gamma = gamma = rat(barrier["gamma"], "barrier.gamma")
     if gamma < 0:
         reasons.append(f"gamma {gamma} < 0")
     P.p = S.poly(S.parse_poly(barrier["p"], "barrier.p"))
@@ -705,11 +1139,12 @@ def _check(cert, system_path, reasons: list, info: dict, budget: int) -> None:
             reasons.append(str(exc))
     _coverage(P, gamma, seen, reasons)
     if "weights" in cert:
-        _check_weights(cert, P, reasons)
+        _check_weights(cert, P, reasons, info, npz_path)
 
 
-def _check_system_file(sysraw, path: str, reasons: list) -> None:
-    """The certificate's raw system is the system file, and the hashes match it and its weights."""
+def _check_system_file(sysraw, path: str, reasons: list) -> str | None:
+    """The certificate's raw system is the system file, and the hashes match it and its weights.
+    Returns the path of the weights NPZ the file names (None if it names none or is unreadable)."""
     sha = sysraw.get("sha256") if isinstance(sysraw.get("sha256"), dict) else {}
     try:
         with open(path, "rb") as fh:
@@ -717,10 +1152,11 @@ def _check_system_file(sysraw, path: str, reasons: list) -> None:
         toml = tomllib.loads(data.decode("utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         reasons.append(f"system file {path}: cannot read ({exc})")
-        return
+        return None
     if hashlib.sha256(data).hexdigest() != sha.get("system"):
         reasons.append(f"system file {path}: sha256 differs from barrier.system.sha256.system")
     weights = toml["controller"].get("weights") if isinstance(toml.get("controller"), dict) else None
+    wpath = None
     if not isinstance(weights, str):
         reasons.append(f"system file {path}: no controller.weights")
     else:
@@ -734,12 +1170,16 @@ def _check_system_file(sysraw, path: str, reasons: list) -> None:
     for key in ("name", "title", "states", "control", "dynamics", "domain", "initial", "unsafe"):
         if toml.get(key) != sysraw.get(key):
             reasons.append(f"system file {path}: {key!r} differs from barrier.system")
+    return wpath
 
 
 def check_certificate(cert: dict, system_path: str | None = None, budget: int = BOX_BUDGET) -> dict:
-    """Check a parsed certificate; never raises. Returns verdict, system, gamma and reasons."""
+    """Check a parsed certificate; never raises. Returns verdict, system, gamma, reasons and
+    the phase-2 figures: mass_lower_bound (the claimed mass, only on ACCEPT), box_radius (of
+    boxes[0]) and mass_recomputed (this checker's lower bound, a decimal rounded down); each
+    None when absent."""
     reasons: list = []
-    info = {"system": "?", "gamma": "?"}
+    info = {"system": "?", "gamma": "?", "box_radius": None, "mass_recomputed": None, "mass_claim": None}
     try:
         _check(cert, system_path, reasons, info, budget)
     except Malformed as exc:
@@ -747,7 +1187,9 @@ def check_certificate(cert: dict, system_path: str | None = None, budget: int = 
     except Exception as exc:  # a malformed certificate must never crash the checker
         reasons.append(f"malformed certificate ({type(exc).__name__}: {exc})")
     return {"verdict": "REJECT" if reasons else "ACCEPT", "system": info["system"],
-            "gamma": info["gamma"], "reasons": reasons}
+            "gamma": info["gamma"], "reasons": reasons,
+            "mass_lower_bound": None if reasons else info["mass_claim"],
+            "box_radius": info["box_radius"], "mass_recomputed": info["mass_recomputed"]}
 
 
 def main(argv=None) -> int:
@@ -760,13 +1202,16 @@ def main(argv=None) -> int:
         with open(args.file, encoding="utf-8") as fh:
             cert = json.load(fh)
     except (OSError, ValueError, RecursionError) as exc:
-        result = {"verdict": "REJECT", "system": "?", "gamma": "?", "reasons": [f"cannot read {args.file}: {exc}"]}
+        result = {"verdict": "REJECT", "system": "?", "gamma": "?", "reasons": [f"cannot read {args.file}: {exc}"],
+                  "mass_lower_bound": None, "box_radius": None, "mass_recomputed": None}
     else:
         result = check_certificate(cert, args.system)
     if args.json:
         print(json.dumps(result, indent=2))
     elif result["verdict"] == "ACCEPT":
-        print(f"ACCEPT {result['system']} gamma={result['gamma']}")
+        extra = "" if result["mass_lower_bound"] is None else f" mass>={result['mass_lower_bound']}"
+        extra += "" if result["box_radius"] is None else f" r={result['box_radius']}"
+        print(f"ACCEPT {result['system']} gamma={result['gamma']}{extra}")
     else:
         print(f"REJECT {result['system']}")
         for r in result["reasons"]:

@@ -70,8 +70,6 @@ def _system_of(cert: dict, given):
 
 
 def cmd_weights(args) -> int:
-    from . import checker
-    from .weights import certify_weights
     cert = certificate.read(args.certificate)
     system, bnn = _load(_system_of(cert, args.system))
     if system.sha256 != cert["barrier"]["system"]["sha256"]:
@@ -130,13 +128,68 @@ def cmd_falsify(args) -> int:
 
 
 def cmd_generate(args) -> int:
-    rc = cmd_barrier(args)
-    if rc != 0:
-        return rc
-    out = Path(args.output) if args.output else default_output(_load(args.system)[0].name)
-    cert = certificate.read(out)
+    """Both phases by the chosen route; `best` keeps the certificate with the larger mass."""
+    from . import checker
     system, bnn = _load(args.system)
-    return _add_weights(cert, system, bnn, args, out)
+    out = Path(args.output) if args.output else default_output(system.name)
+    results, failures = [], []
+    if args.route in ("network", "best"):
+        try:
+            results.append(_network_route(system, bnn, args))
+        except NotCertified as exc:
+            failures.append(f"network route: {exc}")
+            _log(f"  network route failed: {exc}")
+    if args.route in ("sos", "best"):
+        try:
+            results.append(_sos_route(system, bnn, args))
+        except NotCertified as exc:
+            failures.append(f"sos route: {exc}")
+            _log(f"  sos route failed: {exc}")
+    if not results:
+        raise NotCertified("; ".join(failures))
+    cert = max(results, key=lambda c: eval_fraction(c["weights"]["mass_lower_bound"]))
+    cert["meta"]["system_file"] = str(Path(args.system))
+    if failures:
+        cert["meta"]["routes_failed"] = failures
+    verdict = checker.check_certificate(cert, str(system.source_path))
+    if verdict["verdict"] != "ACCEPT":
+        raise NotCertified(f"{system.name}: the certificate fails its own check "
+                           f"({'; '.join(verdict['reasons'][:3])}); nothing written")
+    certificate.write(cert, out)
+    w = cert["weights"]
+    print(f"{system.name}: route {cert['meta'].get('route', 'sos')}, box S = mu +- "
+          f"{float(eval_fraction(w['boxes'][0]['radius'])):.4g} sigma, mass >= "
+          f"{float(eval_fraction(w['mass_lower_bound'])):.6g}, checked ACCEPT -> {out}")
+    return 0
+
+
+def _network_route(system, bnn, args) -> dict:
+    from . import network_barrier
+    deg = args.deg_b if args.deg_b is not None else 4
+    _log(f"certsym generate {system.name}: network route, deg B = {deg}")
+    return network_barrier.certify(system, bnn, deg_B=deg, taylor_degree=args.taylor_degree,
+                                   seed=args.seed, log=_log, max_boxes=args.max_boxes)
+
+
+def _sos_route(system, bnn, args) -> dict:
+    from .pipeline import certify_barrier
+    from .weights import certify_weights
+    deg_p = args.deg_p if args.deg_p is not None else int(system.paper.get("deg_p", 2))
+    deg_b = args.deg_b if args.deg_b is not None else int(system.paper.get("deg_B", 2))
+    _log(f"certsym generate {system.name}: sos route, deg p = {deg_p}, deg B = {deg_b}")
+    cert = certify_barrier(system, bnn, deg_p=deg_p, deg_B=deg_b, fit=args.fit,
+                           taylor_degree=args.taylor_degree, seed=args.seed, log=_log)
+    cert["meta"]["route"] = "sos"
+    section, stats = certify_weights(cert, system, bnn, target=args.target, log=_log,
+                                     max_boxes=args.max_boxes)
+    cert["weights"] = section
+    cert["meta"]["phase2"] = stats
+    return cert
+
+
+def cmd_bench(args) -> int:
+    from . import bench
+    return bench.main(args.names, Path(args.out), [], not args.no_readme, log=_log)
 
 
 def _barrier_options(b) -> None:
@@ -172,12 +225,20 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="phase 1 and phase 2")
     _barrier_options(g)
     _weights_options(g)
+    g.add_argument("--route", default="best", choices=["best", "network", "sos"],
+                   help="network: B searched against the network; sos: the paper's B for "
+                        "p +- gamma; best (default): both, keep the larger mass")
     g.set_defaults(func=cmd_generate)
     c = sub.add_parser("check", help="re-check a certificate with the independent checker")
     c.add_argument("file")
     c.add_argument("--system", default=None, help="also confirm it speaks of this system file")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=cmd_check)
+    bn = sub.add_parser("bench", help="generate and check the bundled benchmarks; tables")
+    bn.add_argument("names", nargs="*", help="benchmark names (default: all twelve)")
+    bn.add_argument("--out", default="certificates", help="folder for certificates and tables")
+    bn.add_argument("--no-readme", action="store_true", help="do not update README.md")
+    bn.set_defaults(func=cmd_bench)
     f = sub.add_parser("falsify", help="simulate the mean network from Theta, look for X_u")
     f.add_argument("system")
     f.add_argument("--samples", type=int, default=200)

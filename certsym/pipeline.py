@@ -92,19 +92,7 @@ def certify_barrier(system: System, bnn: BNN, deg_p: int = 2, deg_B: int = 2,
     log(f"  certified gamma = {gamma:.5g} exactly")
     B_x = P.inverse_affine_substitution(B_y, prob.center, prob.scale)
     t_total = time.time() - t0
-    barrier = {
-        "system": system.system_table(),
-        "sets": system.sets_table(),
-        "p": P.encode(p),
-        "gamma": fraction_str(gamma_q),
-        "B": P.encode(B_x),
-        "dynamics_models": [
-            {"state": m.state, "f0": P.encode(m.F0), "f0_remainder": [fraction_str(v) for v in m.R0],
-             "f1": P.encode(m.F1), "f1_remainder": [fraction_str(v) for v in m.R1],
-             "box": [[fraction_str(a), fraction_str(b)] for a, b in m.box]}
-            for m in prob.models],
-        "claims": claims,
-    }
+    barrier = barrier_section(system, prob, p, gamma_q, B_x, claims)
     meta = {"generator": f"certsym {__version__}", "deg_p": deg_p, "deg_B": deg_B,
             "fit": fit, "fit_points": n_fit, "fit_max_error_sampled": float(fit_err),
             "taylor_degree": taylor_degree, "gamma_search_best": float(candidates[0][1]),
@@ -117,19 +105,45 @@ def certify_barrier(system: System, bnn: BNN, deg_p: int = 2, deg_B: int = 2,
             "meta": meta}
 
 
-def _prove_claims(prob, search, B_y, gamma_q, log) -> list[dict]:
+def barrier_section(system, prob, p, gamma_q, B_x, claims) -> dict:
+    """The barrier section; p and gamma are None on the network route (level_set cover)."""
+    section = {
+        "system": system.system_table(),
+        "sets": system.sets_table(),
+        "level_set": "sos" if p is not None else "cover",
+        "p": P.encode(p) if p is not None else None,
+        "gamma": fraction_str(gamma_q) if p is not None else None,
+        "B": P.encode(B_x),
+        "dynamics_models": [
+            {"state": m.state, "f0": P.encode(m.F0), "f0_remainder": [fraction_str(v) for v in m.R0],
+             "f1": P.encode(m.F1), "f1_remainder": [fraction_str(v) for v in m.R1],
+             "box": [[fraction_str(a), fraction_str(b)] for a, b in m.box]}
+            for m in prob.models],
+        "claims": claims,
+    }
+    return section
+
+
+def prove_set_claims(prob, B_y, log) -> list[dict]:
+    """B >= eps on Theta and B <= -eps on every unsafe piece, exactly."""
     n = prob.n
     D_set = even_ceil(prob.deg_B)
     eps = P.fmpq_of(MARGIN)
     claims = []
-    what = "initial-set claim"
-    sos = prove_sos(B_y - eps, *prob.theta, D_set, n, what)
+    sos = prove_sos(B_y - eps, *prob.theta, D_set, n, "initial-set claim")
     claims.append({"kind": "initial", "margin": fraction_str(MARGIN),
                    **claim_json(to_x(sos, prob.center, prob.scale, n))})
     for i, (ineqs, eqs) in enumerate(prob.pieces):
         sos = prove_sos(-B_y - eps, ineqs, eqs, D_set, n, f"unsafe-piece {i} claim")
         claims.append({"kind": "unsafe", "piece": i, "margin": fraction_str(MARGIN),
                        **claim_json(to_x(sos, prob.center, prob.scale, n))})
+    return claims
+
+
+def _prove_claims(prob, search, B_y, gamma_q, log) -> list[dict]:
+    n = prob.n
+    eps = P.fmpq_of(MARGIN)
+    claims = prove_set_claims(prob, B_y, log)
     lie_ineqs, lie_eqs = prob.lie
     gq = P.fmpq_of(gamma_q)
     grads = [B_y.derivative(i) for i in range(n)]

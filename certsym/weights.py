@@ -200,9 +200,10 @@ class LeafTests:
                    for m in models]
         self.R1 = [(float_down(Fraction(m["f1_remainder"][0])), float_up(Fraction(m["f1_remainder"][1])))
                    for m in models]
-        self.p = IntervalPoly(P.decode(barrier["p"], n))
-        self.gamma_lo = float_up(Fraction(barrier["gamma"]))   # -gamma bound, rounded inward
-        self.gamma = float_down(Fraction(barrier["gamma"]))
+        if target == "tube" and barrier.get("p") is None:
+            raise CertsymError("the tube target needs a barrier with p and gamma (level_set sos)")
+        self.p = IntervalPoly(P.decode(barrier["p"], n)) if barrier.get("p") is not None else None
+        self.gamma = float_down(Fraction(barrier["gamma"])) if barrier.get("gamma") else 0.0
         self.lie = [IntervalPoly(g) for g in lie_ineqs]
         self.target = target
         self.n = n
@@ -397,6 +398,14 @@ def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
     return best
 
 
+def short_lower(q: Fraction, bits: int = 40) -> Fraction:
+    """A rational <= q with about `bits` significant bits (a readable claim)."""
+    if q <= 0:
+        return Fraction(0)
+    k = bits - (q.numerator.bit_length() - q.denominator.bit_length())
+    return Fraction(math.floor(q * 2 ** k), 2 ** k) if k > 0 else Fraction(math.floor(q))
+
+
 def _q(v) -> str:
     f = Fraction(v)
     return str(f.numerator) if f.denominator == 1 else f"{f.numerator}/{f.denominator}"
@@ -423,8 +432,7 @@ def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=pri
     r, cover = find_radius(tests, bnn, root, log, r_max=r_max, max_boxes=max_boxes)
     W = weight_box(bnn, r)
     mass = radius_mass_lower(r, bnn.n_bayes)
-    # the claim: a short decimal-free rational just below the proven bound
-    claimed = Fraction(math.floor(mass * 10 ** 6), 10 ** 6)
+    claimed = short_lower(mass)
     section = {
         "target": target,
         "network": network_json(bnn),

@@ -1,0 +1,120 @@
+"""`certsym bench`: generate and check the bundled benchmarks, and tabulate the results
+next to the paper's figures (results JSON, markdown, and the README table)."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import time
+from fractions import Fraction
+from pathlib import Path
+
+from . import certificate
+from .system import load_system
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH_DIR = ROOT / "examples" / "benchmarks"
+ORDER = ["unstable_lds", "unstable_lds_all", "pendulum", "pendulum_all", "collision_avoidance",
+         "collision_avoidance_all", "dubins_car", "oscillator", "academic_3d",
+         "bicycle_steering", "chesi_4d", "lalo20"]
+README_BEGIN = "<!-- bench table begin -->"
+README_END = "<!-- bench table end -->"
+
+
+def run_one(name: str, out_dir: Path, extra: list[str], log) -> dict:
+    """Run `certsym generate` and `certsym check` in subprocesses (fresh memory, timing)."""
+    system = load_system(BENCH_DIR / f"{name}.toml")
+    out = out_dir / f"{name}.json"
+    t0 = time.time()
+    gen = subprocess.run([sys.executable, "-m", "certsym", "generate",
+                          str(BENCH_DIR / f"{name}.toml"), "-o", str(out), *extra],
+                         capture_output=True, text=True)
+    t_gen = time.time() - t0
+    row = {"name": name, "title": system.title, "paper": system.paper, "time_generate_s": round(t_gen, 1)}
+    if gen.returncode != 0:
+        row["status"] = "not certified"
+        row["reason"] = (gen.stderr.strip().splitlines() or ["?"])[-1]
+        log(f"{name}: {row['reason']}")
+        return row
+    t0 = time.time()
+    chk = subprocess.run([sys.executable, "-m", "certsym", "check", "--json", str(out),
+                          "--system", str(BENCH_DIR / f"{name}.toml")], capture_output=True, text=True)
+    row["time_check_s"] = round(time.time() - t0, 1)
+    verdict = json.loads(chk.stdout) if chk.stdout.strip().startswith("{") else {"verdict": "REJECT"}
+    cert = certificate.read(out)
+    meta = cert.get("meta", {})
+    w = cert.get("weights", {})
+    row.update({
+        "status": verdict["verdict"],
+        "route": meta.get("route", "sos"),
+        "deg_B": meta.get("deg_B"),
+        "gamma": cert["barrier"].get("gamma"),
+        "r": w["boxes"][0].get("radius") if w else None,
+        "mass": w.get("mass_lower_bound"),
+        "leaves": meta.get("phase2", {}).get("cover_leaves"),
+        "time_phase1_s": meta.get("time_phase1_s"),
+        "time_phase2_s": meta.get("phase2", {}).get("time_phase2_s"),
+    })
+    log(f"{name}: {row['status']} route {row['route']} r {row['r']} mass {row['mass']}")
+    return row
+
+
+def _f(q, digits=3):
+    if q is None:
+        return "-"
+    return f"{float(Fraction(q)):.{digits}g}"
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("| benchmark | route | deg B | gamma | r of S | mass of S (proven) | paper r_S | "
+            "paper P_S | paper P_SWB | Lechner r / P | leaves | phase 1 s | phase 2 s | check s |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = []
+    for r in rows:
+        p = r.get("paper", {})
+        lech = f"{p['lechner_r']} / {p['lechner_P']}" if "lechner_r" in p else "-"
+        if r.get("status") != "ACCEPT":
+            lines.append(f"| {r['title']} | not certified: {r.get('reason', '?')} | | | | | "
+                         f"{p.get('r_S', '-')} | {p.get('P_S', '-')} | {p.get('P_SWB', '-')} | "
+                         f"{lech} | | | | |")
+            continue
+        lines.append(
+            f"| {r['title']} | {r['route']} | {r['deg_B']} | {_f(r['gamma'])} | {_f(r['r'])} | "
+            f"{_f(r['mass'], 4)} | {p.get('r_S', '-')} | {p.get('P_S', '-')} | "
+            f"{p.get('P_SWB', '-')} | {lech} | {r.get('leaves', '-')} | "
+            f"{r.get('time_phase1_s', '-')} | {r.get('time_phase2_s', '-')} | "
+            f"{r.get('time_check_s', '-')} |")
+    return head + "\n".join(lines) + "\n"
+
+
+def update_readme(table: str, readme: Path = ROOT / "README.md") -> None:
+    text = readme.read_text()
+    block = f"{README_BEGIN}\n{table}{README_END}"
+    if README_BEGIN in text:
+        text = re.sub(re.escape(README_BEGIN) + ".*?" + re.escape(README_END), lambda m: block,
+                      text, flags=re.S)
+    else:
+        text += "\n" + block + "\n"
+    certificate.atomic_write_text(readme, text)
+
+
+def main(names: list[str], out_dir: Path, extra: list[str], write_readme: bool, log=print) -> int:
+    names = names or ORDER
+    unknown = [n for n in names if not (BENCH_DIR / f"{n}.toml").exists()]
+    if unknown:
+        from .errors import CertsymError
+        raise CertsymError(f"unknown benchmark(s): {', '.join(unknown)}")
+    t0 = time.time()
+    rows = [run_one(n, out_dir, extra, log) for n in names]
+    total = time.time() - t0
+    results = {"rows": rows, "total_time_s": round(total, 1)}
+    certificate.atomic_write_text(out_dir / "bench.json", json.dumps(results, indent=1) + "\n")
+    table = markdown(rows)
+    certificate.atomic_write_text(out_dir / "bench.md", table + f"\nTotal time {total:.0f} s.\n")
+    if write_readme:
+        update_readme(table + f"\n`certsym bench` took {total:.0f} s on this 2-core machine.\n")
+    log(f"bench: {sum(r.get('status') == 'ACCEPT' for r in rows)}/{len(rows)} certified, "
+        f"{total:.0f} s")
+    return 0

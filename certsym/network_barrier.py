@@ -1,0 +1,345 @@
+"""The network-aware route: a barrier B chosen for the network itself, not for p +- gamma.
+
+The phase-1 barrier is built for the tube p +- gamma, and p fits the network only roughly;
+on several benchmarks that B is not a barrier for the network at all. Here B is searched
+directly against the network's output range over a weight box W(r) = mu +- r sigma:
+a linear program at sampled states (untrusted, a hint) with the level-set condition
+    grad B(x) . f(x, u) - lambda * B(x) >= t  for u at both ends of pi_W(r)(x)
+(the range at a point is exact for one hidden layer), B >= t on Theta samples and B <= -t
+on X_u samples, with bisection on r and counterexample-guided refinement from the leaves
+that the rigorous cover leaves open. Afterwards B >= eps on Theta and B <= -eps on X_u are
+proved by exact SOS identities (phase 1's machinery) and the level-set condition by the
+rigorous cover of phase 2 (target state-wise); the certificate records this route as
+barrier.level_set = "cover".
+"""
+
+from __future__ import annotations
+
+import time
+from fractions import Fraction
+
+import numpy as np
+import sympy as sp
+from scipy.optimize import linprog
+
+from . import exact as X
+from . import polynomial as P
+from . import weights as Wt
+from .barrier import _scaling, build_models, even_ceil
+from .errors import CertsymError, NotCertified
+from .simulate import dynamics_function, sample_region
+from .system import System
+
+
+class Samples:
+    """Sampled states (x coordinates) of the Lie region, Theta and X_u."""
+
+    def __init__(self, system: System, rng, n_lie: int):
+        self.system = system
+        box = np.array([[float(a), float(b)] for a, b in system.lie_bounding_box()])
+        self.box = box
+        lie_i, lie_e = system.lie_region()
+        if lie_e:
+            raise CertsymError(f"{system.name}: the network route needs a Lie region without "
+                               "equalities")
+        self.lie_tests = [sp.lambdify([system.xs], g, "numpy") for g in lie_i]
+        self.lie = self._in_lie(rng.uniform(box[:, 0], box[:, 1], size=(n_lie, system.n)))
+        self.theta = np.vstack([sample_region(system.initial, rng, 1600),
+                                self._corners(system.initial)])
+        if system.initial.kind == "ball":
+            c = np.array([float(v) for v in system.initial.center])
+            d = rng.normal(size=(1600, len(c)))
+            self.theta = np.vstack([self.theta, c + float(system.initial.radius) * d
+                                    / np.linalg.norm(d, axis=1, keepdims=True)])
+        self.unsafe = self._unsafe_samples(rng, 400)
+
+    def _in_lie(self, Xs):
+        ok = np.ones(len(Xs), bool)
+        for g in self.lie_tests:
+            ok &= np.broadcast_to(np.asarray(g(list(Xs.T)), float), ok.shape) >= 0
+        return Xs[ok]
+
+    @staticmethod
+    def _corners(region):
+        if region.kind != "box":
+            return np.zeros((0, len(region.box or region.center)))
+        import itertools
+        return np.array([c for c in itertools.product(*[(float(a), float(b))
+                                                        for a, b in region.box])])
+
+    def _unsafe_samples(self, rng, k):
+        dom = np.array([[float(a), float(b)] for a, b in self.system.domain.bounding_box()])
+        out = []
+        for region in self.system.unsafe:
+            if region.kind == "outside_box":
+                for i, (lo, hi) in enumerate(region.box):
+                    for side in (float(lo), float(hi)):
+                        Xs = rng.uniform(dom[:, 0], dom[:, 1], size=(k, len(dom)))
+                        Xs[:, i] = side        # the face: B < 0 there keeps B = 0 inside
+                        out.append(Xs)
+            elif region.kind in ("box", "ball"):
+                out.append(sample_region(region, rng, 4 * k))
+                if region.kind == "box":
+                    out.append(self._corners(region))
+                else:   # the sphere itself
+                    c = np.array([float(v) for v in region.center])
+                    d = rng.normal(size=(4 * k, len(c)))
+                    out.append(c + float(region.radius) * d / np.linalg.norm(d, axis=1, keepdims=True))
+            else:
+                raise CertsymError(f"{self.system.name}: the network route samples box, ball "
+                                   "and outside_box unsafe sets only")
+        return np.vstack(out)
+
+
+class NetworkBarrierLP:
+    """The sampled LP in scaled coordinates y = (x - c)/s."""
+
+    def __init__(self, system: System, bnn, deg_B: int, samples: Samples):
+        self.system, self.bnn, self.deg_B = system, bnn, deg_B
+        self.center, self.scale = _scaling(system)
+        self.c = np.array([float(v) for v in self.center])
+        self.s = np.array([float(v) for v in self.scale])
+        self.basis = P.monomials(system.n, deg_B)
+        self.f = dynamics_function(system)
+        self.samples = samples
+        f0, f1 = [], []
+        for expr in system.dynamics:
+            f0.append(sp.lambdify([system.xs], expr.subs(system.u, 0), "numpy"))
+            f1.append(sp.lambdify([system.xs], sp.diff(expr, system.u), "numpy"))
+        self.f0, self.f1 = f0, f1
+
+    def y(self, Xs):
+        return (Xs - self.c) / self.s
+
+    def features(self, Xs):
+        """m_c(y) and d m_c/dy_i at the points."""
+        Y = self.y(Xs)
+        E = np.array(self.basis)
+        M = np.prod(Y[:, None, :] ** E[None, :, :], axis=2)
+        G = np.zeros((len(Y), len(self.basis), self.system.n))
+        for i in range(self.system.n):
+            Ei = E.copy()
+            Ei[:, i] = np.maximum(Ei[:, i] - 1, 0)
+            G[:, :, i] = E[None, :, i] * np.prod(Y[:, None, :] ** Ei[None, :, :], axis=2)
+        return M, G
+
+    def drift(self, Xs):
+        """f0 and f1 at the points, in y units (dy/dt = f / s)."""
+        n = self.system.n
+        F0 = np.stack([np.broadcast_to(np.asarray(g(list(Xs.T)), float), (len(Xs),)) for g in self.f0], 1)
+        F1 = np.stack([np.broadcast_to(np.asarray(g(list(Xs.T)), float), (len(Xs),)) for g in self.f1], 1)
+        return F0 / self.s, F1 / self.s
+
+    def refine(self, r: float, B0: dict, rounds: int = 8, rho: float = 0.15, log=None):
+        """Trust-region LP: B stays within rho of B_prev at every sample, so its zero set
+        lies where |B_prev| <= rho; the level-set condition is imposed on that band
+        (lambda = 0 there). Returns (B, t) of the last round."""
+        lie = self.samples.lie
+        W = Wt.weight_box(self.bnn, Fraction(r).limit_denominator(2 ** 20))
+        ulo, uhi = Wt.network_range(self.bnn, W, lie, lie)
+        M, G = self.features(lie)
+        F0, F1 = self.drift(lie)
+        a = np.einsum("kci,ki->kc", G, F0)
+        b = np.einsum("kci,ki->kc", G, F1)
+        Mt, _ = self.features(self.samples.theta)
+        Mu, _ = self.features(self.samples.unsafe)
+        tc = np.array([(float(a_) + float(b_)) / 2 for a_, b_ in self.system.initial.bounding_box()])
+        Mc, _ = self.features(tc[None, :])
+        nb = len(self.basis)
+        bprev = np.array([B0.get(e, 0.0) for e in self.basis])
+        c0 = float((Mc @ bprev)[0])
+        bprev = bprev / c0 if c0 > 0 else bprev
+        t = -np.inf
+        for k in range(rounds):
+            v = M @ bprev
+            band = np.abs(v) <= 1.5 * rho
+            if not band.any():
+                break
+            rows = np.vstack([a[band] + b[band] * ulo[band, None], a[band] + b[band] * uhi[band, None]])
+            A_ub = np.vstack([np.hstack([-rows, np.ones((len(rows), 1))]),
+                              np.hstack([-Mt, np.ones((len(Mt), 1)) * 0.1]),
+                              np.hstack([Mu, np.ones((len(Mu), 1)) * 0.1]),
+                              np.hstack([M, np.zeros((len(M), 1))]),
+                              np.hstack([-M, np.zeros((len(M), 1))])])
+            b_ub = np.r_[np.zeros(len(rows) + len(Mt) + len(Mu)), v + rho, rho - v]
+            res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A_ub, b_ub=b_ub,
+                          A_eq=np.hstack([Mc, np.zeros((1, 1))]), b_eq=[1.0],
+                          bounds=[(-100, 100)] * nb + [(None, 1.0)], method="highs")
+            if res.status != 0:
+                break
+            bprev, t = res.x[:nb], float(res.x[-1])
+            if log:
+                log(f"  trust-region LP r = {r:.3f} round {k + 1}: margin {t:.3g} "
+                    f"({int(band.sum())} band samples)")
+            if t > 0.05:
+                break
+        return dict(zip(self.basis, bprev)), t
+
+    def solve(self, r: float, lam: float, extra_lie=None):
+        lie = self.samples.lie if extra_lie is None else np.vstack([self.samples.lie, extra_lie])
+        W = Wt.weight_box(self.bnn, Fraction(r).limit_denominator(2 ** 20))
+        ulo, uhi = Wt.network_range(self.bnn, W, lie, lie)
+        M, G = self.features(lie)
+        F0, F1 = self.drift(lie)
+        a = np.einsum("kci,ki->kc", G, F0)
+        b = np.einsum("kci,ki->kc", G, F1)
+        rows = [a + b * ulo[:, None] - lam * M, a + b * uhi[:, None] - lam * M]
+        Mt, _ = self.features(self.samples.theta)
+        Mu, _ = self.features(self.samples.unsafe)
+        A_lie = np.vstack(rows)
+        nb = len(self.basis)
+        # variables [b (nb), t]; constraints as A_ub x <= b_ub
+        A_ub = np.vstack([np.hstack([-A_lie, np.ones((len(A_lie), 1))]),
+                          np.hstack([-Mt, np.ones((len(Mt), 1))]),
+                          np.hstack([Mu, np.ones((len(Mu), 1))])])
+        b_ub = np.zeros(len(A_ub))
+        # normalization: B at the centre of Theta is 1
+        tc = np.array([(float(a_) + float(b_)) / 2 for a_, b_ in self.system.initial.bounding_box()])
+        Mc, _ = self.features(tc[None, :])
+        A_eq = np.hstack([Mc, np.zeros((1, 1))])
+        bounds = [(-100, 100)] * nb + [(None, 1.0)]
+        res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=[1.0],
+                      bounds=bounds, method="highs")
+        if res.status != 0:
+            return None, -np.inf
+        return dict(zip(self.basis, res.x[:nb])), float(res.x[-1])
+
+
+def barrier_in_x(B_y: dict, center, scale, n: int):
+    """Round the LP's B (y coordinates) to dyadics and map it to x exactly."""
+    poly = P.context(n).from_dict({e: X.round_dyadic(c, 30) for e, c in B_y.items()
+                                   if X.round_dyadic(c, 30) != 0})
+    return poly, P.inverse_affine_substitution(poly, center, scale)
+
+
+def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | None = None,
+           lambdas=(-0.2, -1.0, -3.0, -10.0, -30.0), t_min: float = 1e-4, r_max: float = 8.0,
+           steps: int = 9):
+    """Bisection on r of the sampled LP; returns [(r, lam, B_y)] best first."""
+    rng = np.random.default_rng(seed)
+    n_lie = n_lie or {1: 2000, 2: 8000, 3: 20000, 4: 30000}.get(system.n, 40000)
+    samples = Samples(system, rng, n_lie)
+    lp = NetworkBarrierLP(system, bnn, deg_B, samples)
+    results = []
+    scored = []
+    for lam in lambdas:
+        B, t = lp.solve(0.0, lam)
+        log(f"  network LP r = 0, lambda = {lam:g}: margin {t:.3g}")
+        if B is not None and t > t_min:
+            scored.append((t, lam, B))
+    scored.sort(key=lambda z: -z[0])
+    if scored:
+        results.append((0.0, scored[0][1], scored[0][2]))
+    lambdas = [lam for _, lam, _ in scored]
+    if not scored:
+        # no constant lambda works on all samples: refine the best candidate in a band
+        # around its zero set (trust region), then grow r with warm starts
+        best = None
+        for lam in (-1.0, -3.0, -10.0):
+            B, t = lp.solve(0.0, lam)
+            if B is not None and (best is None or t > best[1]):
+                best = (B, t)
+        if best is None:
+            raise NotCertified(f"{system.name}: the sampled LP failed")
+        B, t = lp.refine(0.0, best[0], log=log)
+        if t <= t_min:
+            raise NotCertified(f"{system.name}: no degree-{deg_B} barrier found for the mean "
+                               f"network even at the samples (trust-region LP margin {t:.3g})")
+        results.append((0.0, None, B))
+        lo, hi = 0.0, r_max
+        for _ in range(steps):
+            mid = (lo + hi) / 2
+            Bm, tm = lp.refine(mid, results[-1][2])
+            log(f"  trust-region LP r = {mid:.3f}: margin {tm:.3g}")
+            if tm > t_min:
+                results.append((mid, None, Bm))
+                lo = mid
+            else:
+                hi = mid
+        return sorted(results, key=lambda z: -z[0]), lp
+    lo, hi = 0.0, r_max
+    for _ in range(steps):
+        mid = (lo + hi) / 2
+        found = None
+        for lam in lambdas:
+            B, t = lp.solve(mid, lam)
+            if B is not None and t > t_min:
+                found = (mid, lam, B)
+                break
+        log(f"  network LP r = {mid:.3f}: {'feasible' if found else 'infeasible'}")
+        if found:
+            results.append(found)
+            lo = mid
+        else:
+            hi = mid
+    return sorted(results, key=lambda z: -z[0]), lp
+
+
+def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: int = 0,
+            log=print, max_boxes: int = 200_000, cegis_rounds: int = 4, t_min: float = 1e-4):
+    """The whole network route: LP hint, exact Theta/X_u claims, rigorous cover.
+
+    Returns the certificate dict (barrier with level_set "cover", and weights)."""
+    from . import __version__
+    from .barrier import make_problem
+    from .pipeline import MARGIN, barrier_section, prove_set_claims
+    t0 = time.time()
+    candidates, lp = search(system, bnn, deg_B, log, seed=seed)
+    n = system.n
+    zero = P.context(n).from_dict({})
+    prob = make_problem(system, zero, deg_B, taylor_degree)
+    failures = []
+    root = Wt.cover_root(system)
+    lie_ineqs = [P.from_sympy(g, system.xs) for g in system.lie_region()[0]]
+    rng = np.random.default_rng(seed + 1)
+
+    def make_cert(B_num, r_lp, lam):
+        B_y, B_x = barrier_in_x(B_num, prob.center, prob.scale, n)
+        claims = prove_set_claims(prob, B_y, log)
+        barrier = barrier_section(system, prob, None, None, B_x, claims)
+        return {"format": "certsym-certificate", "schema_version": 2, "barrier": barrier,
+                "meta": {"generator": f"certsym {__version__}", "route": "network",
+                         "deg_B": deg_B, "lp_radius": r_lp, "lp_lambda": lam,
+                         "taylor_degree": taylor_degree}}
+
+    for r_lp, lam, B_num in candidates[:3]:
+        cert = None
+        for round_ in range(cegis_rounds + 1):
+            try:
+                cert = make_cert(B_num, r_lp, lam)
+            except CertsymError as exc:
+                failures.append(f"r = {r_lp:.3f}: {exc}")
+                log(f"  LP candidate r = {r_lp:.3f}: set claims not proved ({exc})")
+                cert = None
+                break
+            tests = Wt.LeafTests(cert["barrier"], n, lie_ineqs, "state-wise")
+            cover = Wt.build_cover(tests, bnn, Wt.weight_box(bnn, Fraction(0)), root,
+                                   max_boxes=max_boxes)
+            if cover.complete:
+                break
+            boxes = cover.open_boxes
+            centers = boxes.mean(axis=2)
+            pick = rng.choice(len(centers), size=min(len(centers), 1500), replace=False)
+            lp.samples.lie = np.vstack([lp.samples.lie, centers[pick]])
+            log(f"  counterexample round {round_ + 1}: {len(centers)} open leaves at r = 0; "
+                f"refining B with {len(pick)} new samples")
+            B_num, t = lp.refine(r_lp, B_num)
+            if t <= t_min:
+                B_num, t = lp.refine(r_lp / 2, B_num)
+                r_lp = r_lp / 2
+            cert = None
+        if cert is None:
+            continue
+        cert["meta"]["time_phase1_s"] = round(time.time() - t0, 2)
+        try:
+            section, stats = Wt.certify_weights(cert, system, bnn, "state-wise", log=log,
+                                                max_boxes=max_boxes)
+        except NotCertified as exc:
+            failures.append(f"r = {r_lp:.3f}: {exc}")
+            log(f"  LP candidate r = {r_lp:.3f}: cover failed ({exc})")
+            continue
+        cert["weights"] = section
+        cert["meta"]["phase2"] = stats
+        return cert
+    raise NotCertified(f"{system.name}: network route failed for every LP candidate "
+                       f"(deg B = {deg_B}): {failures[0] if failures else 'no candidate'}")
