@@ -830,8 +830,8 @@ def _check_npz(N: Network, path: str, reasons: list) -> None:
 
     try:
         if ("mW" in raw or "mb" in raw) != (N.fixed is not None):
-            reasons.append(f"{what}: the fixed layer (mW, mb) is " + ("absent" if N.fixed is not None else "present")
-                           + " in the file but " + ("present" if N.fixed is not None else "absent") + " in the certificate")
+            file_has, cert_has = ("absent", "present") if N.fixed is not None else ("present", "absent")
+            reasons.append(f"{what}: the fixed layer (mW, mb) is {file_has} in the file but {cert_has} in the certificate")
         elif N.fixed is not None:
             for key, want, vals in (("mW", (len(N.fixed[0]), N.n_in), [q for row in N.fixed[0] for q in row]),
                                     ("mb", (N.n_in,), N.fixed[1])):
@@ -1086,14 +1086,17 @@ def _check_weights(cert, P: Problem, reasons: list, info: dict, npz_path: str | 
         leaves = parse_cover(box["cover"], P.bbox, P.S.n, len(P.lie[0]), target, f"{wb}.cover")
         Wiv = iv_network(N, lo, hi)
         failed = 0
-        for k, (X, reason) in enumerate(leaves):
+        # the cheap reasons (one polynomial) first, then those with the network's forward pass
+        order = sorted(range(len(leaves)), key=lambda k: leaves[k][1] in ("cond", "tube"))
+        for done, k in enumerate(order, 1):
+            X, reason = leaves[k]
             why = tests.check(reason, [(c[2], c[3]) for c in X], Wiv)
             if why is not None:
                 failed += 1
                 reasons.append(f"{wb}.cover: leaf {k} ({reason!r}) on {_box_text(X)} fails: {why}")
                 if failed == LEAF_FAILURES:
                     reasons.append(f"{wb}.cover: stopped after {failed} failing leaves "
-                                   f"({len(leaves) - k - 1} leaves not checked)")
+                                   f"({len(leaves) - done} leaves not checked)")
                     break
     for a, b in itertools.combinations(range(len(parsed)), 2):
         (la, ha), (lb, hb) = parsed[a], parsed[b]

@@ -130,17 +130,27 @@ class NetworkBarrierLP:
         F1 = np.stack([np.broadcast_to(np.asarray(g(list(Xs.T)), float), (len(Xs),)) for g in self.f1], 1)
         return F0 / self.s, F1 / self.s
 
+    def zero_set_points(self, bvec, k: int = 3000, rng=None):
+        """Points of the Lie region on {B = 0} (Newton projection of random points)."""
+        rng = rng or np.random.default_rng(0)
+        box = self.samples.box
+        Xs = rng.uniform(box[:, 0], box[:, 1], size=(4 * k, self.system.n))
+        for _ in range(12):
+            M, G = self.features(Xs)
+            v = M @ bvec
+            g = np.einsum("kci,c->ki", G, bvec) / self.s      # dB/dx
+            Xs = Xs - (v / np.maximum((g * g).sum(1), 1e-12))[:, None] * g
+            Xs = np.clip(Xs, box[:, 0], box[:, 1])
+        M, _ = self.features(Xs)
+        on = np.abs(M @ bvec) < 1e-6
+        return self.samples._in_lie(Xs[on])[:k]
+
     def refine(self, r: float, B0: dict, rounds: int = 8, rho: float = 0.15, log=None):
         """Trust-region LP: B stays within rho of B_prev at every sample, so its zero set
         lies where |B_prev| <= rho; the level-set condition is imposed on that band
-        (lambda = 0 there). Returns (B, t) of the last round."""
-        lie = self.samples.lie
+        (lambda = 0 there), sampled densely by projecting onto the zero set of B_prev.
+        Returns (B, t) of the last round."""
         W = Wt.weight_box(self.bnn, Fraction(r).limit_denominator(2 ** 20))
-        ulo, uhi = Wt.network_range(self.bnn, W, lie, lie)
-        M, G = self.features(lie)
-        F0, F1 = self.drift(lie)
-        a = np.einsum("kci,ki->kc", G, F0)
-        b = np.einsum("kci,ki->kc", G, F1)
         Mt, _ = self.features(self.samples.theta)
         Mu, _ = self.features(self.samples.unsafe)
         tc = np.array([(float(a_) + float(b_)) / 2 for a_, b_ in self.system.initial.bounding_box()])
@@ -151,6 +161,12 @@ class NetworkBarrierLP:
         bprev = bprev / c0 if c0 > 0 else bprev
         t = -np.inf
         for k in range(rounds):
+            lie = np.vstack([self.samples.lie, self.zero_set_points(bprev)])
+            ulo, uhi = Wt.network_range(self.bnn, W, lie, lie)
+            M, G = self.features(lie)
+            F0, F1 = self.drift(lie)
+            a = np.einsum("kci,ki->kc", G, F0)
+            b = np.einsum("kci,ki->kc", G, F1)
             v = M @ bprev
             band = np.abs(v) <= 1.5 * rho
             if not band.any():

@@ -187,7 +187,8 @@ def claim(cert, kind, **match):
 
 def test_valid_certificates_accept():
     r = accepts(toy_cert())
-    assert r == {"verdict": "ACCEPT", "system": "toy", "gamma": "1/2", "reasons": []}
+    assert r == {"verdict": "ACCEPT", "system": "toy", "gamma": "1/2", "reasons": [],
+                 "mass_lower_bound": None, "box_radius": None, "mass_recomputed": None}
     accepts(plane_cert())
     accepts(toy_cert(sin=True))
 
@@ -431,10 +432,15 @@ def test_xor_power_and_decimals_parse():
     assert checker.parse_expr("1e-3", {}, "t") == sympy.Rational(1, 1000)
 
 
-def test_weights_section_rejects():
+def test_weights_section_is_checked():
+    """An empty or junk weights section rejects (real ones: tests/test_checker_weights.py)."""
     c = toy_cert()
     c["weights"] = {}
-    rejects(c, "weights section present but this checker version cannot verify it")
+    rejects(c, "weights: missing key 'target'")
+    c["weights"] = []
+    rejects(c, "weights: expected an object")
+    c["weights"] = {"target": "state-wise", "network": None, "bayes_index": [], "boxes": [], "mass_lower_bound": "0"}
+    rejects(c, "weights.network: expected an object")
 
 
 def test_malformed_certificates_never_crash():
@@ -477,7 +483,7 @@ def test_malformed_certificates_never_crash():
             node = node[k]
         node[path[-1]] = junk[n % len(junk)]
         r = verdict(c)
-        assert set(r) == {"verdict", "system", "gamma", "reasons"}
+        assert set(r) == {"verdict", "system", "gamma", "reasons", "mass_lower_bound", "box_radius", "mass_recomputed"}
         if path[:3] not in (("barrier", "system", "sha256"), ("barrier", "system", "title")):
             assert r["verdict"] == "REJECT", (path, junk[n % len(junk)])
 

@@ -127,7 +127,8 @@ def test_mass_recomputed_matches_the_radius_formula(made, cert):
     K = len(cert["weights"]["bayes_index"])
     exact = float((flint.arb(flint.fmpq(r.numerator, r.denominator)) / flint.arb(2).sqrt()).erf() ** K)
     got = Fraction(check_certificate(cert)["mass_recomputed"])
-    assert exact * (1 - 1e-11) <= got <= exact
+    assert abs(float(got) - exact) <= 1e-14 * exact
+    assert got >= Fraction(cert["weights"]["mass_lower_bound"])
 
 
 def test_refined_cover_accepts(cert):
@@ -280,8 +281,8 @@ def test_changed_reason_rejects(cert):
 def test_moved_split_rejects(cert):
     splits = [k for k, nd in enumerate(nodes(cert)) if nd[0] == "s"]
     c = copy.deepcopy(cert)
-    nodes(c)[0][2] = "1/2"  # the first cut at x1 = 0 moves to 1/2: leaves change
-    rejects(c, "fails:")
+    nodes(c)[0][2] = "1/2"  # the first cut at x1 = 0 moves to 1/2: later cuts fall outside
+    rejects(c, "weights.boxes[0].cover")
     c = copy.deepcopy(cert)
     nodes(c)[0][2] = "2"  # outside the root
     rejects(c, "split point 2 not inside")
@@ -321,7 +322,7 @@ def test_shrunk_root_rejects(cert):
 
 # ----------------------------------------------------------------------------- network
 
-def test_network_mean_altered_rejects(cert, tmp_path):
+def test_network_mean_altered_rejects(cert):
     c = copy.deepcopy(cert)
     W1 = c["weights"]["network"]["mean"]["W_1"]
     W1[0][0] = q(Fraction(W1[0][0]) + Fraction(1, 2**30))  # a Bayesian weight: its box moves
