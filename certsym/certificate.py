@@ -14,7 +14,7 @@ from pathlib import Path
 from .errors import CertsymError
 
 FORMAT = "certsym-certificate"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2          # 2 = 1 + barrier.level_set ("sos" or "cover"); 1 is still read
 SCHEMA_PATH = Path(__file__).parent / "schema" / "certificate.schema.json"
 
 
@@ -68,7 +68,7 @@ def read(path) -> dict:
         raise CertsymError(f"{path}: not a JSON certificate ({exc})") from None
     if not isinstance(cert, dict) or cert.get("format") != FORMAT:
         raise CertsymError(f"{path}: not a certsym certificate (format field missing)")
-    if cert.get("schema_version") != SCHEMA_VERSION:
+    if cert.get("schema_version") not in (1, SCHEMA_VERSION):
         raise CertsymError(f"{path}: schema version {cert.get('schema_version')!r}, "
-                           f"this certsym reads {SCHEMA_VERSION}")
+                           f"this certsym reads 1 and {SCHEMA_VERSION}")
     return cert

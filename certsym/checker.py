@@ -618,6 +618,8 @@ def _claim(P: Problem, k: int, claim, seen: dict) -> list:
         label, key, lhs = f"claims[{k}] (unsafe piece {i})", ("unsafe", i), -P.B - S.const(eps)
         ineqs, eqs = P.pieces[i][0] + P.domain[0], P.pieces[i][1] + P.domain[1]
     elif kind == "lie":
+        if P.p is None:
+            raise Malformed(f"claims[{k}]: a lie claim in a level_set 'cover' certificate")
         claim = dct(claim, f"claims[{k}]", ("e", "delta0", "delta1", "lambda"))
         e = rat(claim["e"], f"claims[{k}].e")
         d0, d1 = ([rat(v, f"claims[{k}].{f}") for v in lst(claim[f], f"claims[{k}].{f}", S.n)]
@@ -669,8 +671,9 @@ def _vertex(key) -> str:
 def _coverage(P: Problem, gamma: Fraction, seen: dict, reasons: list) -> None:
     """Exactly the required claims: initial, one per unsafe piece, one per Lie vertex."""
     required = {("initial",)} | {("unsafe", i) for i in range(len(P.pieces))}
-    required |= {("lie",) + v for v in itertools.product(
-        sorted({-gamma, gamma}), itertools.product(*P.delta0), itertools.product(*P.delta1))}
+    if gamma is not None:        # level_set "sos": one Lie claim per vertex
+        required |= {("lie",) + v for v in itertools.product(
+            sorted({-gamma, gamma}), itertools.product(*P.delta0), itertools.product(*P.delta1))}
     missing = sorted((key for key in required if key not in seen), key=str)
     for key in missing[:10]:
         reasons.append("missing claim: " + (" ".join(map(str, key)) if key[0] != "lie" else _vertex(key)))
@@ -1114,10 +1117,23 @@ def _check(cert, system_path, reasons: list, info: dict, budget: int) -> None:
     cert = dct(cert, "certificate", ("format", "schema_version", "barrier"))
     if cert["format"] != "certsym-certificate":
         raise Malformed(f"format is {cert['format']!r:.80}, expected 'certsym-certificate'")
-    if type(cert["schema_version"]) is not int or cert["schema_version"] != 1:
-        raise Malformed(f"schema_version {cert['schema_version']!r:.80} is not supported (expected 1)")
+    if type(cert["schema_version"]) is not int or cert["schema_version"] not in (1, 2):
+        raise Malformed(f"schema_version {cert['schema_version']!r:.80} is not supported (expected 1 or 2)")
     barrier = dct(cert["barrier"], "barrier", ("system", "sets", "p", "gamma", "B", "dynamics_models", "claims"))
-    if isinstance(barrier["gamma"], str):
+    # level_set "sos": phase-1 Lie claims for p +- gamma; "cover" (schema 2): no Lie claims,
+    # the state-wise cover of the weights section proves the level-set condition instead
+    level_set = barrier.get("level_set", "sos")
+    if level_set not in ("sos", "cover") or (level_set == "cover" and cert["schema_version"] < 2):
+        raise Malformed(f"barrier.level_set {level_set!r:.80} is not supported")
+    if level_set == "cover":
+        if barrier["p"] is not None or barrier["gamma"] is not None:
+            raise Malformed("barrier.level_set 'cover' has no tube: p and gamma must be null")
+        w = cert.get("weights")
+        if not isinstance(w, dict) or w.get("target") != "state-wise":
+            raise Malformed("barrier.level_set 'cover' needs a weights section with target "
+                            "'state-wise' (it proves the level-set condition)")
+        info["gamma"] = None
+    elif isinstance(barrier["gamma"], str):
         info["gamma"] = barrier["gamma"]
     if isinstance(barrier["system"], dict) and isinstance(barrier["system"].get("name"), str):
         info["system"] = barrier["system"]["name"]
@@ -1127,10 +1143,14 @@ def _check(cert, system_path, reasons: list, info: dict, budget: int) -> None:
         npz_path = _check_system_file(barrier["system"], system_path, reasons)
     _sets(P, barrier, reasons)
     S = P.S
-    P.gamma = gamma = rat(barrier["gamma"], "barrier.gamma")
-    if gamma < 0:
-        reasons.append(f"gamma {gamma} < 0")
-    P.p = S.poly(S.parse_poly(barrier["p"], "barrier.p"))
+    if level_set == "sos":
+        P.gamma = gamma = rat(barrier["gamma"], "barrier.gamma")
+        if gamma < 0:
+            reasons.append(f"gamma {gamma} < 0")
+        P.p = S.poly(S.parse_poly(barrier["p"], "barrier.p"))
+    else:
+        P.gamma = gamma = None
+        P.p = None
     P.B = S.poly(S.parse_poly(barrier["B"], "barrier.B"))
     P.dB = [P.B.derivative(i) for i in range(S.n)]
     _models(P, barrier, reasons, budget)
@@ -1214,7 +1234,8 @@ def main(argv=None) -> int:
     elif result["verdict"] == "ACCEPT":
         extra = "" if result["mass_lower_bound"] is None else f" mass>={result['mass_lower_bound']}"
         extra += "" if result["box_radius"] is None else f" r={result['box_radius']}"
-        print(f"ACCEPT {result['system']} gamma={result['gamma']}{extra}")
+        tube = f"gamma={result['gamma']}" if result["gamma"] is not None else "level-set=cover"
+        print(f"ACCEPT {result['system']} {tube}{extra}")
     else:
         print(f"REJECT {result['system']}")
         for r in result["reasons"]:

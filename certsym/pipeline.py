@@ -101,7 +101,7 @@ def certify_barrier(system: System, bnn: BNN, deg_p: int = 2, deg_B: int = 2,
             "sos_solves": search.solves, "time_search_s": round(t_search, 2),
             "time_phase1_s": round(t_total, 2),
             "paper": {k: v for k, v in system.paper.items()}}
-    return {"format": "certsym-certificate", "schema_version": 1, "barrier": barrier,
+    return {"format": "certsym-certificate", "schema_version": 2, "barrier": barrier,
             "meta": meta}
 
 

@@ -459,7 +459,7 @@ def test_malformed_certificates_never_crash():
     c["barrier"]["B"][0][0] = [0, 0]
     rejects(c, "length 1")
     c = toy_cert()
-    c["schema_version"] = 2
+    c["schema_version"] = 3
     rejects(c, "schema_version")
 
     # replace every node of the certificate by junk, one at a time: always a dict verdict
