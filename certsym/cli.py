@@ -187,6 +187,26 @@ def _sos_route(system, bnn, args) -> dict:
     return cert
 
 
+def cmd_latex(args) -> int:
+    from .export import latex_appendix
+    cert = certificate.read(args.certificate)
+    tex = latex_appendix(cert, args.certificate, fragment=args.fragment)
+    out = Path(args.output) if args.output else Path(args.certificate).with_suffix(".tex")
+    certificate.atomic_write_text(out, tex)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from .export import plot_certificate
+    cert = certificate.read(args.certificate)
+    system, bnn = _load(_system_of(cert, args.system))
+    out = Path(args.output) if args.output else Path(args.certificate).with_suffix(".png")
+    plot_certificate(cert, system, bnn, out)
+    print(f"wrote {out}")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from . import bench
     return bench.main(args.names, Path(args.out), [], not args.no_readme, log=_log)
@@ -234,6 +254,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--system", default=None, help="also confirm it speaks of this system file")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=cmd_check)
+    lx = sub.add_parser("latex", help="paper-appendix LaTeX of a certificate")
+    lx.add_argument("certificate")
+    lx.add_argument("-o", "--output", default=None, help="default: CERT.tex")
+    lx.add_argument("--fragment", action="store_true", help="a body to \\input into a paper")
+    lx.set_defaults(func=cmd_latex)
+    pl = sub.add_parser("plot", help="zero level set, sets and closed-loop trajectories")
+    pl.add_argument("certificate")
+    pl.add_argument("--system", default=None)
+    pl.add_argument("-o", "--output", default=None, help="default: CERT.png")
+    pl.set_defaults(func=cmd_plot)
     bn = sub.add_parser("bench", help="generate and check the bundled benchmarks; tables")
     bn.add_argument("names", nargs="*", help="benchmark names (default: all twelve)")
     bn.add_argument("--out", default="certificates", help="folder for certificates and tables")

@@ -1,0 +1,297 @@
+"""Exports for papers: a LaTeX appendix of a certificate, and plots.
+
+Every number printed in the LaTeX is the certificate's exact rational (\\frac{p}{q}); decimal
+values appear only in parentheses, marked with \\approx.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+from . import polynomial as P
+from .errors import CertsymError
+
+TERMS_PER_LINE = 3
+
+
+def tex_rational(q) -> str:
+    q = Fraction(q)
+    if q.denominator == 1:
+        return str(q.numerator)
+    sign = "-" if q < 0 else ""
+    return f"{sign}\\frac{{{abs(q.numerator)}}}{{{q.denominator}}}"
+
+
+def tex_monomial(e, names) -> str:
+    parts = []
+    for name, k in zip(names, e):
+        if k == 1:
+            parts.append(name)
+        elif k > 1:
+            parts.append(f"{name}^{{{k}}}")
+    return " ".join(parts)
+
+
+def tex_poly_lines(terms, names) -> list[str]:
+    """Terms of a POLY as signed LaTeX pieces (exact coefficients)."""
+    out = []
+    for e, c in terms:
+        q = Fraction(c)
+        if q == 0:
+            continue
+        mono = tex_monomial(e, names)
+        mag = abs(q)
+        coef = "" if (mag == 1 and mono) else tex_rational(mag)
+        sign = "-" if q < 0 else "+"
+        out.append(f"{sign} {coef}\\,{mono}" if coef and mono else f"{sign} {coef or mono}")
+    return out or ["0"]
+
+
+def tex_poly_block(name: str, terms, names) -> str:
+    """align* with line breaks every TERMS_PER_LINE terms."""
+    pieces = tex_poly_lines(terms, names)
+    if pieces[0].startswith("+ "):
+        pieces[0] = pieces[0][2:]
+    lines = [" ".join(pieces[i:i + TERMS_PER_LINE]) for i in range(0, len(pieces), TERMS_PER_LINE)]
+    body = f"{name} ={{}}& " + " \\\\\n&".join(lines)
+    return "{\\small\n\\begin{align*}\n" + body + "\n\\end{align*}}\n"
+
+
+def tex_names(states) -> list[str]:
+    return [sp.latex(sp.Symbol(s)) for s in states]
+
+
+def tex_region(region: dict, names) -> str:
+    kind, data = next(iter(region.items()))
+    if kind == "box":
+        return " \\times ".join(f"[{tex_rational(a)}, {tex_rational(b)}]" for a, b in data)
+    if kind == "outside_box":
+        inner = " \\times ".join(f"({tex_rational(a)}, {tex_rational(b)})" for a, b in data)
+        return f"\\mathbb{{R}}^{{{len(names)}}} \\setminus \\big({inner}\\big)"
+    if kind == "ball":
+        c = ", ".join(tex_rational(v) for v in data["center"])
+        return f"\\{{x : \\lVert x - ({c}) \\rVert \\le {tex_rational(data['radius'])}\\}}"
+    return "\\{x : " + ",\\ ".join(_tex_relation(s) for s in data) + "\\}"
+
+
+def _tex_relation(text: str) -> str:
+    for op, tex in ((">=", "\\ge"), ("<=", "\\le"), ("==", "=")):
+        if op in text:
+            a, b = text.split(op)
+            return f"{sp.latex(sp.sympify(a, rational=True))} {tex} {sp.latex(sp.sympify(b, rational=True))}"
+    return text
+
+
+def _escape(text: str) -> str:
+    return (text.replace("\\", "\\textbackslash{}").replace("_", "\\_").replace("&", "\\&")
+            .replace("%", "\\%").replace("#", "\\#"))
+
+
+def latex_appendix(cert: dict, cert_path: str = "CERT.json", fragment: bool = False) -> str:
+    b = cert["barrier"]
+    sysd = b["system"]
+    names = tex_names(sysd["states"])
+    xs = [sp.Symbol(s) for s in sysd["states"]]
+    u = sp.Symbol(sysd["control"])
+    loc = {s: x for s, x in zip(sysd["states"], xs)}
+    loc[sysd["control"]] = u
+    out = []
+    title = _escape(sysd.get("title", sysd["name"]))
+    out.append(f"\\section*{{Safety certificate: {title}}}\n")
+    out.append("\\subsection*{System}\n\\begin{align*}\n")
+    rows = []
+    for s, x in zip(sysd["states"], xs):
+        expr = sp.sympify(sysd["dynamics"][s], locals=loc, rational=True)
+        rows.append(f"\\dot{{{sp.latex(x)}}} &= {sp.latex(expr)}")
+    out.append(" \\\\\n".join(rows) + "\n\\end{align*}\n")
+    sets = b["sets"]
+    out.append("with the exact (outward-enclosed) sets\n\\begin{align*}\n")
+    out.append(f"\\Psi &= {tex_region(sets['domain'], names)} \\\\\n")
+    out.append(f"\\Theta &= {tex_region(sets['initial'], names)} \\\\\n")
+    unsafe = " \\cup ".join(f"\\big({tex_region(r, names)}\\big)" for r in sets["unsafe"])
+    out.append(f"X_u &= {unsafe}\n\\end{{align*}}\n")
+    out.append("Source files: system \\texttt{sha256} "
+               f"\\texttt{{{sysd['sha256']['system'][:16]}\\ldots}}, weights "
+               f"\\texttt{{{sysd['sha256']['weights'][:16]}\\ldots}}.\n\n")
+    route = b.get("level_set", "sos")
+    out.append("\\subsection*{Barrier certificate}\n")
+    if route == "sos":
+        g = Fraction(b["gamma"])
+        out.append("Polynomial controller and safe control set $[p(x) - \\gamma, p(x) + \\gamma]$ with\n")
+        out.append(f"\\[ \\gamma = {tex_rational(g)} \\quad (\\approx {float(g):.6g}) \\]\n")
+        out.append(tex_poly_block("p(x)", b["p"], names))
+    else:
+        out.append("Network route: $B$ was chosen for the network itself; the level-set condition "
+                   "is proved by the state-wise cover of the weight set (no tube).\n\n")
+    out.append(tex_poly_block("B(x)", b["B"], names))
+    models = [m for m in b["dynamics_models"] if m["f0_remainder"] != ["0", "0"]
+              or m["f1_remainder"] != ["0", "0"]]
+    if models:
+        out.append("\\paragraph{Taylor models.} On the box of each model, "
+                   "$f_i(x, u) \\in F_{0,i}(x) + R_{0,i} + (F_{1,i}(x) + R_{1,i})\\,u$ with\n")
+        out.append("\\begin{align*}\n" + " \\\\\n".join(
+            f"R_{{0,{sp.latex(sp.Symbol(m['state']))}}} &= [{tex_rational(m['f0_remainder'][0])}, "
+            f"{tex_rational(m['f0_remainder'][1])}], & R_{{1,{sp.latex(sp.Symbol(m['state']))}}} &= "
+            f"[{tex_rational(m['f1_remainder'][0])}, {tex_rational(m['f1_remainder'][1])}]"
+            for m in models) + "\n\\end{align*}\n")
+    out.append("\\paragraph{SOS identities.} Each claim is an exact identity "
+               "$\\text{target} - \\varepsilon = s_0 + \\sum_j \\sigma_j g_j + \\sum_k \\mu_k h_k$ "
+               "with Gram matrices proved positive semidefinite over $\\mathbb{Q}$.\n\n")
+    out.append("\\begin{center}\n\\begin{tabular}{llrrr}\n\\toprule\n"
+               "claim & vertex & $\\varepsilon$ & Gram size & multipliers \\\\\n\\midrule\n")
+    for c in b["claims"]:
+        if c["kind"] == "lie":
+            vertex = f"$e = {tex_rational(c['e'])}$"
+        elif c["kind"] == "unsafe":
+            vertex = f"piece {c['piece']}"
+        else:
+            vertex = "--"
+        out.append(f"{c['kind']} & {vertex} & ${tex_rational(c['margin'])}$ & "
+                   f"{len(c['sos']['basis'])} & {len(c['multipliers']) + len(c['eq_multipliers'])} \\\\\n")
+    out.append("\\bottomrule\n\\end{tabular}\n\\end{center}\n")
+    w = cert.get("weights")
+    if w:
+        box = w["boxes"][0]
+        nodes = box["cover"]["nodes"]
+        leaves = [n_[1] for n_ in nodes if n_[0] == "l"]
+        counts = {r: leaves.count(r) for r in sorted(set(leaves))}
+        out.append("\\subsection*{Safe weight set}\n")
+        out.append(f"Target: {w['target']}. {len(w['bayes_index'])} Bayesian weights; "
+                   f"{len(w['boxes'])} weight box(es). ")
+        if "radius" in box:
+            r = Fraction(box["radius"])
+            out.append(f"The box $S = \\mu \\pm r\\sigma$ has $r = {tex_rational(r)}$ "
+                       f"($\\approx {float(r):.4g}$). ")
+        m = Fraction(w["mass_lower_bound"])
+        out.append(f"Proven lower bound of its Gaussian mass: $P(W) \\ge {tex_rational(m)}$ "
+                   f"($\\approx {float(m):.6g}$). ")
+        out.append(f"The state cover has {len(leaves)} leaves (" + ", ".join(
+            f"{_escape(k)}: {v}" for k, v in counts.items()) + ").\n\n")
+    out.append(_results_table(cert))
+    name = sysd["name"]
+    out.append("\\subsection*{Re-checking}\n\\begin{verbatim}\n"
+               f"certsym check {cert_path} --system examples/benchmarks/{name}.toml\n"
+               "\\end{verbatim}\n")
+    body = "".join(out)
+    if fragment:
+        return body
+    return ("\\documentclass[10pt]{article}\n\\usepackage[margin=2cm]{geometry}\n"
+            "\\usepackage{amsmath,amssymb,booktabs}\n\\allowdisplaybreaks\n"
+            "\\begin{document}\n" + body + "\\end{document}\n")
+
+
+def _results_table(cert: dict) -> str:
+    b = cert["barrier"]
+    paper = cert.get("meta", {}).get("paper", {}) or {}
+    w = cert.get("weights")
+    ours_r = tex_rational(w["boxes"][0]["radius"]) if w and "radius" in w["boxes"][0] else "--"
+    ours_m = f"{float(Fraction(w['mass_lower_bound'])):.4g}" if w else "--"
+    gamma = f"{float(Fraction(b['gamma'])):.4g}" if b.get("gamma") else "--"
+    rows = [("this certificate", gamma, f"${ours_r}$", ours_m, "--"),
+            ("Zeng et al. (published)", str(paper.get("gamma", "--")), str(paper.get("r_S", "--")),
+             str(paper.get("P_S", "--")), str(paper.get("P_SWB", "--")))]
+    if "lechner_r" in paper:
+        rows.append(("Lechner et al.", "--", str(paper["lechner_r"]), str(paper["lechner_P"]), "--"))
+    text = ("\\begin{center}\n\\begin{tabular}{lrrrr}\n\\toprule\n"
+            " & $\\gamma$ & $r_S$ & $P_S$ & $P_{SWB}$ \\\\\n\\midrule\n")
+    text += "".join(" & ".join(r) + " \\\\\n" for r in rows)
+    text += ("\\bottomrule\n\\end{tabular}\n\\end{center}\n"
+             "The published $P_{SWB}$ is a per-coordinate product of unions, not a sound bound; "
+             "ours are proven lower bounds.\n\n")
+    return text
+
+
+# ------------------------------------------------------------------------------- plots
+
+def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed: int = 0) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle, Circle
+    from .simulate import simulate, sample_region
+    b = cert["barrier"]
+    n = system.n
+    B = P.decode(b["B"], n)
+    Bf = P.to_floats(B)
+    center = [float((a + c) / 2) for a, c in system.initial.bounding_box()]
+    pairs = [(0, 1)] if n == 2 else [(i, i + 1) for i in range(min(n - 1, 3))]
+    w = cert.get("weights")
+    fig, axes = plt.subplots(1, len(pairs) + (1 if w else 0), figsize=(5.2 * (len(pairs) + (1 if w else 0)), 4.6))
+    axes = np.atleast_1d(axes)
+    dom = system.domain.bounding_box()
+    rng = np.random.default_rng(seed)
+    trajs_in, trajs_out = [], []
+    if w:
+        box = w["boxes"][0]
+        lo = np.array([float(Fraction(v)) for v in box["lo"]])
+        hi = np.array([float(Fraction(v)) for v in box["hi"]])
+        mu, sd = bnn.mean_vector(), bnn.std_vector()
+        r = float(Fraction(box.get("radius", "0")))
+        for k, x0 in enumerate(sample_region(system.initial, rng, n_traj)):
+            for far, store in ((False, trajs_in), (True, trajs_out)):
+                if far and k % 3:
+                    continue
+                lo_, hi_ = (mu - 3 * max(r, 1) * sd, mu + 3 * max(r, 1) * sd) if far else (lo, hi)
+                ws = rng.uniform(lo_, hi_, size=(40, len(lo)))
+                prm = [bnn.params_from_vector(v) for v in ws]
+                ctl = lambda t, x, prm=prm: bnn.forward(x[None], prm[min(int(t / 0.5), 39)])[0]
+                store.append(simulate(system, ctl, x0, 15.0)[1])
+    for ax, (i, j) in zip(axes, pairs):
+        gi = np.linspace(float(dom[i][0]), float(dom[i][1]), 300)
+        gj = np.linspace(float(dom[j][0]), float(dom[j][1]), 300)
+        GI, GJ = np.meshgrid(gi, gj)
+        pts = np.tile(center, (GI.size, 1))
+        pts[:, i], pts[:, j] = GI.ravel(), GJ.ravel()
+        val = sum(c * np.prod(pts ** np.array(e), axis=1) for e, c in Bf.items()).reshape(GI.shape)
+        ax.contourf(GI, GJ, val, levels=[0, np.inf], colors=["#d9f0d3"], alpha=0.8)
+        ax.contour(GI, GJ, val, levels=[0], colors="green", linewidths=2)
+        _draw_region(ax, system.initial, i, j, "blue", "Theta")
+        for reg in system.unsafe:
+            _draw_region(ax, reg, i, j, "red", "X_u")
+        for X in trajs_in:
+            ax.plot(X[:, i], X[:, j], color="black", lw=0.8)
+        for X in trajs_out:
+            ax.plot(X[:, i], X[:, j], color="orange", lw=0.8, ls="--")
+        ax.set_xlim(gi[0], gi[-1])
+        ax.set_ylim(gj[0], gj[-1])
+        ax.set_xlabel(system.states[i])
+        ax.set_ylabel(system.states[j])
+        title = f"{system.title}: B = 0 (green)" + ("" if n == 2 else " slice through Theta centre")
+        ax.set_title(title, fontsize=9)
+    if w:
+        ax = axes[-1]
+        box = w["boxes"][0]
+        mu, sd = bnn.mean_vector(), bnn.std_vector()
+        lo = (np.array([float(Fraction(v)) for v in box["lo"]]) - mu) / sd
+        hi = (np.array([float(Fraction(v)) for v in box["hi"]]) - mu) / sd
+        ax.fill_between(np.arange(len(lo)), lo, hi, step="mid", color="#9ecae1")
+        ax.set_xlabel("Bayesian weight index")
+        ax.set_ylabel("verified (w - mu) / sigma")
+        ax.set_title(f"weight box S, mass >= {float(Fraction(w['mass_lower_bound'])):.6g}", fontsize=9)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
+
+
+def _draw_region(ax, region, i, j, color, label):
+    from matplotlib.patches import Rectangle, Circle
+    if region.kind == "box":
+        (a, b_), (c, d) = region.box[i], region.box[j]
+        ax.add_patch(Rectangle((float(a), float(c)), float(b_ - a) or 1e-3, float(d - c) or 1e-3,
+                               fill=True, alpha=0.4, color=color, label=label))
+    elif region.kind == "ball":
+        ax.add_patch(Circle((float(region.center[i]), float(region.center[j])), float(region.radius),
+                            alpha=0.4, color=color, label=label))
+    elif region.kind == "outside_box":
+        (a, b_), (c, d) = region.box[i], region.box[j]
+        ax.add_patch(Rectangle((float(a), float(c)), float(b_ - a), float(d - c), fill=False,
+                               ec=color, lw=2, label=label + " boundary"))

@@ -1,0 +1,78 @@
+"""LaTeX export: structure, exact numbers parsed back, compiles when pdflatex is present;
+plots are written."""
+
+import re
+import shutil
+import subprocess
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+
+from certsym.controller import BNN
+from certsym.export import latex_appendix, plot_certificate, tex_rational
+from certsym.pipeline import certify_barrier
+from certsym.system import load_system
+from certsym.weights import certify_weights
+
+BENCH = Path(__file__).resolve().parents[1] / "examples" / "benchmarks"
+
+
+@pytest.fixture(scope="module")
+def cert_and_system():
+    s = load_system(BENCH / "unstable_lds.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    cert = certify_barrier(s, bnn, deg_p=2, deg_B=2, log=lambda *a: None)
+    cert["weights"], _ = certify_weights(cert, s, bnn, log=lambda *a: None)
+    return cert, s, bnn
+
+
+def _frac(tex: str) -> Fraction:
+    m = re.fullmatch(r"(-?)\\frac\{(\d+)\}\{(\d+)\}|(-?\d+)", tex.strip())
+    assert m, tex
+    if m.group(4):
+        return Fraction(int(m.group(4)))
+    return Fraction(int(m.group(2)), int(m.group(3))) * (-1 if m.group(1) else 1)
+
+
+def test_tex_rational_roundtrip():
+    for q in [Fraction(-3, 8), Fraction(5), Fraction(0), Fraction(123456789, 2 ** 40)]:
+        assert _frac(tex_rational(q)) == q
+
+
+def test_latex_numbers_are_the_certificate(cert_and_system):
+    cert, _, _ = cert_and_system
+    tex = latex_appendix(cert, "certificates/unstable_lds.json")
+    assert tex.startswith("\\documentclass") and tex.rstrip().endswith("\\end{document}")
+    g = re.search(r"\\gamma = (\S+) \\quad", tex).group(1)
+    assert _frac(g) == Fraction(cert["barrier"]["gamma"])
+    r = re.search(r"has \$r = (.+?)\$", tex).group(1)
+    assert _frac(r) == Fraction(cert["weights"]["boxes"][0]["radius"])
+    m = re.search(r"P\(W\) \\ge (.+?)\$", tex).group(1)
+    assert _frac(m) == Fraction(cert["weights"]["mass_lower_bound"])
+    # every B coefficient appears exactly
+    block = tex[tex.index("B(x) ={}&"):]
+    block = block[: block.index("\\end{align*}")]
+    coeffs = [_frac(c) for c in re.findall(r"\\frac\{\d+\}\{\d+\}", block)]
+    for _, c in cert["barrier"]["B"]:
+        q = abs(Fraction(c))
+        assert q == 1 or q.denominator == 1 or q in coeffs
+    assert "certsym check certificates/unstable_lds.json" in tex
+    frag = latex_appendix(cert, fragment=True)
+    assert "\\documentclass" not in frag and "\\section*" in frag
+
+
+@pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed")
+def test_latex_compiles(cert_and_system, tmp_path):
+    cert, _, _ = cert_and_system
+    (tmp_path / "a.tex").write_text(latex_appendix(cert))
+    r = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "a.tex"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:]
+    assert (tmp_path / "a.pdf").stat().st_size > 1000
+
+
+def test_plot_is_written(cert_and_system, tmp_path):
+    cert, s, bnn = cert_and_system
+    out = plot_certificate(cert, s, bnn, tmp_path / "p.png", n_traj=3)
+    assert out.stat().st_size > 10_000 and out.read_bytes()[:4] == b"\x89PNG"
