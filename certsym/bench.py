@@ -118,3 +118,43 @@ def main(names: list[str], out_dir: Path, extra: list[str], write_readme: bool, 
     log(f"bench: {sum(r.get('status') == 'ACCEPT' for r in rows)}/{len(rows)} certified, "
         f"{total:.0f} s")
     return 0
+
+
+def interval_throughput(name: str = "unstable_lds", n_boxes: int = 100_000, n_mp: int = 2000,
+                        log=print) -> dict:
+    """Box checks per second: the verified numpy kernel against mpmath.iv on the same boxes
+    (a network range over an input box and the weight box mu +- 2 sigma)."""
+    import numpy as np
+    from mpmath import iv
+    from . import weights as Wt
+    from .controller import BNN
+    system = load_system(BENCH_DIR / f"{name}.toml")
+    bnn = BNN.load(system.weights_path, system.n)
+    W = Wt.weight_box(bnn, Fraction(2))
+    rng = np.random.default_rng(0)
+    box = np.array([[float(a), float(b)] for a, b in system.lie_bounding_box()])
+    lo = rng.uniform(box[:, 0], box[:, 1], size=(n_boxes, system.n))
+    hi = lo + 0.01 * (box[:, 1] - box[:, 0])
+    t0 = time.perf_counter()
+    Wt.network_range(bnn, W, lo, hi)
+    t_np = time.perf_counter() - t0
+    ivx = lambda a, b: iv.mpf([float(a), float(b)])
+    Wiv = {p: [[ivx(l, h) for l, h in zip(rl, rh)] for rl, rh in
+               zip(np.atleast_2d(W.lo[p]).reshape(len(W.lo[p]), -1), np.atleast_2d(W.hi[p]).reshape(len(W.hi[p]), -1))]
+           for p in ("W_0", "b_0", "W_1", "b_1")}
+    relu = lambda v: iv.mpf([max(v.a, 0), max(v.b, 0)])
+    t0 = time.perf_counter()
+    for k in range(n_mp):
+        x = [ivx(a, b) for a, b in zip(lo[k], hi[k])]
+        if bnn.mW is not None:
+            x = [relu(sum((x[i] * float(bnn.mW[i, m]) for i in range(len(x))), iv.mpf(float(bnn.mb[m]))))
+                 for m in range(bnn.mW.shape[1])]
+        h = [relu(sum((x[i] * Wiv["W_0"][i][j] for i in range(len(x))), Wiv["b_0"][j][0]))
+             for j in range(bnn.hidden)]
+        sum((h[j] * Wiv["W_1"][j][0] for j in range(bnn.hidden)), Wiv["b_1"][0][0])
+    t_mp = time.perf_counter() - t0
+    res = {"system": name, "numpy_boxes_per_s": n_boxes / t_np, "mpmath_boxes_per_s": n_mp / t_mp,
+           "speedup": (n_boxes / t_np) / (n_mp / t_mp)}
+    log(f"{name}: numpy outward-rounded {res['numpy_boxes_per_s']:,.0f} boxes/s, mpmath.iv "
+        f"{res['mpmath_boxes_per_s']:,.0f} boxes/s, speed-up {res['speedup']:.0f}x (one process)")
+    return res

@@ -209,6 +209,10 @@ def cmd_plot(args) -> int:
 
 def cmd_bench(args) -> int:
     from . import bench
+    if args.intervals:
+        for name in args.names or ["unstable_lds", "unstable_lds_all", "chesi_4d"]:
+            bench.interval_throughput(name, log=_log)
+        return 0
     return bench.main(args.names, Path(args.out), [], not args.no_readme, log=_log)
 
 
@@ -268,6 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("names", nargs="*", help="benchmark names (default: all twelve)")
     bn.add_argument("--out", default="certificates", help="folder for certificates and tables")
     bn.add_argument("--no-readme", action="store_true", help="do not update README.md")
+    bn.add_argument("--intervals", action="store_true",
+                    help="only measure interval box checks per second (numpy vs mpmath)")
     bn.set_defaults(func=cmd_bench)
     f = sub.add_parser("falsify", help="simulate the mean network from Theta, look for X_u")
     f.add_argument("system")
