@@ -146,6 +146,14 @@ def cmd_generate(args) -> int:
             failures.append(f"sos route: {exc}")
             _log(f"  sos route failed: {exc}")
     if not results:
+        from .simulate import find_unsafe_trajectory
+        hit = find_unsafe_trajectory(system, lambda t, x: bnn.forward(x[None])[0],
+                                     np.random.default_rng(args.seed), k=100)
+        if hit is not None:
+            failures.insert(0, "the mean network's closed loop from "
+                            f"{np.round(hit[0], 4).tolist()} reaches X_u at "
+                            f"{np.round(hit[1], 4).tolist()} (simulation): no certificate can "
+                            "exist for this network")
         raise NotCertified("; ".join(failures))
     cert = max(results, key=lambda c: eval_fraction(c["weights"]["mass_lower_bound"]))
     cert["meta"]["system_file"] = str(Path(args.system))

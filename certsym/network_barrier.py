@@ -40,7 +40,7 @@ class Samples:
         self.box = box
         lie_i, lie_e = system.lie_region()
         if lie_e:
-            raise CertsymError(f"{system.name}: the network route needs a Lie region without "
+            raise NotCertified(f"{system.name}: the network route needs a Lie region without "
                                "equalities")
         self.lie_tests = [sp.lambdify([system.xs], g, "numpy") for g in lie_i]
         self.lie = self._in_lie(rng.uniform(box[:, 0], box[:, 1], size=(n_lie, system.n)))
@@ -86,7 +86,7 @@ class Samples:
                     d = rng.normal(size=(4 * k, len(c)))
                     out.append(c + float(region.radius) * d / np.linalg.norm(d, axis=1, keepdims=True))
             else:
-                raise CertsymError(f"{self.system.name}: the network route samples box, ball "
+                raise NotCertified(f"{self.system.name}: the network route samples box, ball "
                                    "and outside_box unsafe sets only")
         return np.vstack(out)
 

@@ -16,14 +16,10 @@ from .barrier import T_MIN, Search, even_ceil, make_problem
 from .controller import BNN
 from .errors import CertsymError, NotCertified
 from .proof import claim_json, prove_sos, to_x
+from .simulate import dynamics_function
 from .system import System, fraction_str
 
 MARGIN = Fraction(1, 2 ** 15)        # eps of every claim (< T_MIN / 2)
-
-
-def closed_loop_fn(system: System):
-    f = sp.lambdify([system.xs, system.u], system.dynamics, "numpy")
-    return lambda x, u: np.array(f(list(x), u), dtype=float)
 
 
 def region_sampler(region, rng):
@@ -39,7 +35,7 @@ def fit_p(system: System, bnn: BNN, degree: int, method: str, rng, log):
     box = [(float(a), float(b)) for a, b in (system.lie_bounding_box()
                                               or system.domain.bounding_box())]
     if method in ("trajectories", "mixed"):
-        pts = A.trajectory_states(closed_loop_fn(system), bnn, region_sampler(system.initial, rng),
+        pts = A.trajectory_states(dynamics_function(system), bnn, region_sampler(system.initial, rng),
                                   box, 10.0, 40, rng)
         if method == "mixed":
             pts = np.vstack([pts, A.sample_box(rng, box, 2000)])

@@ -9,8 +9,6 @@ docs/CERTIFICATE.md fixes, so that the independent checker derives the same list
 
 from __future__ import annotations
 
-import hashlib
-import math
 import random
 import re
 import tomllib
@@ -206,8 +204,7 @@ class System:
                 "unsafe": [r.exact_table() for r in self.unsafe]}
 
 
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+from .controller import file_sha256  # noqa: E402  (one hashing function for both files)
 
 
 def _bound_pair(pair, where):
@@ -406,6 +403,3 @@ def load_system(path) -> System:
     check_initial_meets_unsafe(system)
     return system
 
-
-def is_finite_number(value) -> bool:
-    return isinstance(value, (int, float)) and math.isfinite(value)
