@@ -158,3 +158,60 @@ def interval_throughput(name: str = "unstable_lds", n_boxes: int = 100_000, n_mp
     log(f"{name}: numpy outward-rounded {res['numpy_boxes_per_s']:,.0f} boxes/s, mpmath.iv "
         f"{res['mpmath_boxes_per_s']:,.0f} boxes/s, speed-up {res['speedup']:.0f}x (one process)")
     return res
+
+
+P1_BEGIN = "<!-- phase1 table begin -->"
+P1_END = "<!-- phase1 table end -->"
+
+
+def phase1(names: list[str], out_dir: Path, write_readme: bool, log=print) -> int:
+    """`certsym barrier` (the paper's SOS route) on each benchmark; the phase-1 table."""
+    names = names or [n for n in ORDER]
+    rows = []
+    t_all = time.time()
+    for name in names:
+        system = load_system(BENCH_DIR / f"{name}.toml")
+        out = out_dir / f"{name}.json"
+        t0 = time.time()
+        r = subprocess.run([sys.executable, "-m", "certsym", "barrier", str(BENCH_DIR / f"{name}.toml"),
+                            "-o", str(out)], capture_output=True, text=True)
+        row = {"name": name, "title": system.title, "paper": system.paper,
+               "time_s": round(time.time() - t0, 1)}
+        if r.returncode == 0:
+            cert = certificate.read(out)
+            t1 = time.time()
+            chk = subprocess.run([sys.executable, "-m", "certsym", "check", str(out), "--system",
+                                  str(BENCH_DIR / f"{name}.toml")], capture_output=True, text=True)
+            meta = cert["meta"]
+            row.update({"status": "ACCEPT" if chk.returncode == 0 else "REJECT",
+                        "deg_p": meta["deg_p"], "deg_B": meta["deg_B"],
+                        "gamma": cert["barrier"]["gamma"],
+                        "fit_error": meta["fit_max_error_sampled"],
+                        "time_phase1_s": meta["time_phase1_s"],
+                        "time_check_s": round(time.time() - t1, 1)})
+        else:
+            row["status"] = "not certified"
+            row["reason"] = (r.stderr.strip().splitlines() or ["?"])[-1].replace("certsym: ", "")
+        log(f"{name}: {row['status']} gamma {row.get('gamma')}")
+        rows.append(row)
+    lines = ["| benchmark | deg p | deg B | gamma (certified) | paper gamma | sampled fit error of p | "
+             "phase 1 s | check s |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        pg = r["paper"].get("gamma", "-")
+        if r["status"] == "ACCEPT":
+            lines.append(f"| {r['title']} | {r['deg_p']} | {r['deg_B']} | {_f(r['gamma'], 4)} | {pg} | "
+                         f"{r['fit_error']:.3g} | {r['time_phase1_s']} | {r['time_check_s']} |")
+        else:
+            lines.append(f"| {r['title']} | | | not certified: {r['reason']} | {pg} | | "
+                         f"{r['time_s']} | |")
+    table = "\n".join(lines) + "\n"
+    certificate.atomic_write_text(out_dir / "phase1.json", json.dumps(rows, indent=1) + "\n")
+    if write_readme:
+        text = (ROOT / "README.md").read_text()
+        block = f"{P1_BEGIN}\n{table}\n`certsym bench --phase1` took {time.time() - t_all:.0f} s.\n{P1_END}"
+        if P1_BEGIN in text:
+            text = re.sub(re.escape(P1_BEGIN) + ".*?" + re.escape(P1_END), lambda m: block, text, flags=re.S)
+        else:
+            text += "\n" + block + "\n"
+        certificate.atomic_write_text(ROOT / "README.md", text)
+    return 0

@@ -221,6 +221,8 @@ def cmd_bench(args) -> int:
         for name in args.names or ["unstable_lds", "unstable_lds_all", "chesi_4d"]:
             bench.interval_throughput(name, log=_log)
         return 0
+    if args.phase1:
+        return bench.phase1(args.names, Path(args.out) / "phase1", not args.no_readme, log=_log)
     return bench.main(args.names, Path(args.out), [], not args.no_readme, log=_log)
 
 
@@ -280,6 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("names", nargs="*", help="benchmark names (default: all twelve)")
     bn.add_argument("--out", default="certificates", help="folder for certificates and tables")
     bn.add_argument("--no-readme", action="store_true", help="do not update README.md")
+    bn.add_argument("--phase1", action="store_true",
+                    help="only phase 1 (the SOS route); certificates in OUT/phase1/")
     bn.add_argument("--intervals", action="store_true",
                     help="only measure interval box checks per second (numpy vs mpmath)")
     bn.set_defaults(func=cmd_bench)

@@ -230,8 +230,9 @@ def barrier_in_x(B_y: dict, center, scale, n: int):
 
 def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | None = None,
            lambdas=(-0.2, -1.0, -3.0, -10.0, -30.0), t_min: float = 1e-4, r_max: float = 8.0,
-           steps: int = 9):
+           steps: int = 9, deadline: float | None = None):
     """Bisection on r of the sampled LP; returns [(r, lam, B_y)] best first."""
+    late = lambda: deadline is not None and time.time() > deadline
     rng = np.random.default_rng(seed)
     n_lie = n_lie or {1: 2000, 2: 8000, 3: 20000, 4: 30000}.get(system.n, 40000)
     samples = Samples(system, rng, n_lie)
@@ -264,6 +265,8 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
         results.append((0.0, None, B))
         lo, hi = 0.0, r_max
         for _ in range(steps):
+            if late():
+                break
             mid = (lo + hi) / 2
             Bm, tm = lp.refine(mid, results[-1][2])
             log(f"  trust-region LP r = {mid:.3f}: margin {tm:.3g}")
@@ -275,6 +278,8 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
         return sorted(results, key=lambda z: -z[0]), lp
     lo, hi = 0.0, r_max
     for _ in range(steps):
+        if late():
+            break
         mid = (lo + hi) / 2
         found = None
         for lam in lambdas:
@@ -292,7 +297,8 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
 
 
 def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: int = 0,
-            log=print, max_boxes: int = 200_000, cegis_rounds: int = 4, t_min: float = 1e-4):
+            log=print, max_boxes: int = 200_000, cegis_rounds: int = 4, t_min: float = 1e-4,
+            time_budget: float = 300.0):
     """The whole network route: LP hint, exact Theta/X_u claims, rigorous cover.
 
     Returns the certificate dict (barrier with level_set "cover", and weights)."""
@@ -300,7 +306,8 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     from .barrier import make_problem
     from .pipeline import MARGIN, barrier_section, prove_set_claims
     t0 = time.time()
-    candidates, lp = search(system, bnn, deg_B, log, seed=seed)
+    deadline = t0 + time_budget           # phase 1 of this route; phase 2 has its own budget
+    candidates, lp = search(system, bnn, deg_B, log, seed=seed, deadline=t0 + time_budget / 2)
     n = system.n
     zero = P.context(n).from_dict({})
     prob = make_problem(system, zero, deg_B, taylor_degree)
@@ -321,6 +328,10 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     for r_lp, lam, B_num in candidates[:3]:
         cert = None
         for round_ in range(cegis_rounds + 1):
+            if time.time() > deadline:
+                failures.append(f"r = {r_lp:.3f}: time budget of {time_budget:.0f} s used up")
+                cert = None
+                break
             try:
                 cert = make_cert(B_num, r_lp, lam)
             except CertsymError as exc:

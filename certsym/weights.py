@@ -373,8 +373,9 @@ def cover_root(system) -> list[tuple[float, float]]:
 
 
 def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
-                max_boxes: int = 200_000):
-    """Largest r (bisection) for which the box mu +- r sigma verifies; returns (r, cover)."""
+                max_boxes: int = 200_000, deadline: float | None = None):
+    """Largest r (bisection) for which the box mu +- r sigma verifies; returns (r, cover).
+    Past the deadline (time.time() value) the bisection stops with the best r so far."""
     best = None
     t0 = time.time()
     W = weight_box(bnn, Fraction(0))
@@ -385,6 +386,9 @@ def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
     best = (Fraction(0), cover)
     lo, hi = 0.0, r_max
     for _ in range(steps):
+        if deadline is not None and time.time() > deadline:
+            log("  time budget reached: keeping the best verified radius")
+            break
         mid = (lo + hi) / 2
         r = Fraction(round(mid * 1024), 1024)
         cover = build_cover(tests, bnn, weight_box(bnn, r), root, max_boxes)
@@ -418,7 +422,8 @@ def network_json(bnn) -> dict:
 
 
 def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=print,
-                    max_boxes: int = 200_000, r_max: float = 8.0) -> dict:
+                    max_boxes: int = 200_000, r_max: float = 8.0,
+                    time_budget: float = 420.0) -> dict:
     """Phase 2 on a phase-1 certificate: the largest verified box S = mu +- r sigma."""
     if target not in ("state-wise", "tube"):
         raise CertsymError(f"unknown target {target!r} (state-wise or tube)")
@@ -429,7 +434,8 @@ def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=pri
     tests = LeafTests(cert["barrier"], system.n,
                       [P.from_sympy(g, system.xs) for g in lie_ineqs], target)
     root = cover_root(system)
-    r, cover = find_radius(tests, bnn, root, log, r_max=r_max, max_boxes=max_boxes)
+    r, cover = find_radius(tests, bnn, root, log, r_max=r_max, max_boxes=max_boxes,
+                           deadline=t0 + time_budget)
     W = weight_box(bnn, r)
     mass = radius_mass_lower(r, bnn.n_bayes)
     claimed = short_lower(mass)
