@@ -1043,6 +1043,8 @@ def _check_weights(cert, P: Problem, reasons: list, info: dict, npz_path: str | 
     boxes = lst(w["boxes"], "weights.boxes")
     if boxes and isinstance(boxes[0], dict) and isinstance(boxes[0].get("radius"), str):
         info["box_radius"] = boxes[0]["radius"]
+    elif boxes and isinstance(boxes[0], dict) and isinstance(boxes[0].get("inner_radius"), str):
+        info["box_radius"] = boxes[0]["inner_radius"]
     target = w["target"]
     if target not in ("state-wise", "tube"):
         raise Malformed(f"weights.target: expected 'state-wise' or 'tube', got {target!r:.80}")
@@ -1085,6 +1087,13 @@ def _check_weights(cert, P: Problem, reasons: list, info: dict, npz_path: str | 
             if bad:
                 reasons.append(f"{wb}: lo, hi differ from mean -+ {r}*std at Bayesian weight {bad[0]}"
                                + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""))
+        if "inner_radius" in box:      # a shaped box that contains S = mean +- r*std
+            r = rat(box["inner_radius"], f"{wb}.inner_radius")
+            if r < 0:
+                raise Malformed(f"{wb}.inner_radius {r} < 0")
+            bad = [k for k in range(K) if lo[k] > mu[k] - r * sd[k] or hi[k] < mu[k] + r * sd[k]]
+            if bad:
+                reasons.append(f"{wb}: does not contain mean -+ {r}*std at Bayesian weight {bad[0]}")
         parsed.append((lo, hi))
         leaves = parse_cover(box["cover"], P.bbox, P.S.n, len(P.lie[0]), target, f"{wb}.cover")
         Wiv = iv_network(N, lo, hi)

@@ -258,6 +258,7 @@ class Cover:
     leaves: int
     complete: bool
     open_boxes: np.ndarray | None = None
+    level_points: np.ndarray | None = None     # centres of the 'cond'/'tube' leaves
 
 
 def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_000,
@@ -276,10 +277,12 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     total = 0
     complete = True
     depth = 0
+    level = []
     while lo.shape[0]:
         total += lo.shape[0]
         code = tests.classify(bnn, W, lo, hi)
         done = code != 0
+        level.append((lo[code == 3] + hi[code == 3]) / 2)
         for k in np.flatnonzero(done):
             reason[int(ids[k])] = int(code[k])
         lo, hi, ids = lo[~done], hi[~done], ids[~done]
@@ -315,7 +318,7 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
             stack.append(l)
         else:
             nodes.append(("l", reason[node]))
-    return Cover(root, nodes, len(reason), True)
+    return Cover(root, nodes, len(reason), True, level_points=np.vstack(level))
 
 
 def reason_name(code: int, target: str) -> str:
@@ -402,6 +405,56 @@ def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
     return best
 
 
+def sensitivities(bnn, points: np.ndarray) -> np.ndarray:
+    """max over the points of |d pi / d w_k| * sigma_k at the mean (torch autograd): how far
+    one standard deviation of weight k moves the output where it matters (on B = 0)."""
+    import torch
+    X = torch.tensor(np.asarray(points, float)[:4000])
+    w0 = torch.tensor(bnn.mean_vector(), dtype=torch.float64)
+    J = torch.autograd.functional.jacobian(lambda w: bnn.torch_forward(X, w), w0)
+    return J.abs().max(dim=0).values.numpy() * bnn.std_vector()
+
+
+def shaped_radii(g: np.ndarray, K: float, r_min: float, r_cap: float = 8.0) -> np.ndarray:
+    """Per-weight radii: insensitive weights get wide intervals. Maximizing sum_k log
+    erf(r_k/sqrt 2) under a linearized budget sum_k g_k r_k gives e^{-r_k^2/2} ~ g_k / K."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.sqrt(np.maximum(2 * np.log(K / np.maximum(g, 1e-300)), 0.0))
+    return np.clip(np.where(g > 0, r, r_cap), r_min, r_cap)
+
+
+def shape_box(tests, bnn, root, r_S: Fraction, points, log, max_boxes, deadline, steps: int = 8):
+    """Bisection on K of the shaped box; (W, cover, mass, inner radius) or None. The inner
+    radius is the largest uniform radius inside it (it contains mean +- r*std)."""
+    g = sensitivities(bnn, points)
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    pos = g[g > 0]
+    if pos.size == 0:
+        return None
+    lo_k, hi_k = np.log(pos.min()), np.log(pos.max()) + 30
+    best = None
+    for _ in range(steps):
+        if time.time() > deadline:
+            break
+        mid = (lo_k + hi_k) / 2
+        radii = shaped_radii(g, float(np.exp(mid)), 0.0)
+        rq = [Fraction(int(float(v) * 1024), 1024) for v in radii]
+        lo_v = [m - r * s for m, r, s in zip(mu, rq, sd)]
+        hi_v = [m + r * s for m, r, s in zip(mu, rq, sd)]
+        W = weight_box(bnn, lo_vec=lo_v, hi_vec=hi_v)
+        cover = build_cover(tests, bnn, W, root, max_boxes)
+        if cover.complete:
+            mass = box_mass_lower(lo_v, hi_v, mu, sd)
+            log(f"  shaped box K = e^{mid:.2f}: verified, mass >= {float(mass):.4g}")
+            if best is None or mass > best[2]:
+                best = (W, cover, mass, min(rq))
+            lo_k = mid
+        else:
+            log(f"  shaped box K = e^{mid:.2f}: open")
+            hi_k = mid
+    return best
+
+
 def short_lower(q: Fraction, bits: int = 40) -> Fraction:
     """A rational <= q with about `bits` significant bits (a readable claim)."""
     if q <= 0:
@@ -423,7 +476,7 @@ def network_json(bnn) -> dict:
 
 def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=print,
                     max_boxes: int = 200_000, r_max: float = 8.0,
-                    time_budget: float = 420.0) -> dict:
+                    time_budget: float = 420.0, shape: bool = True) -> dict:
     """Phase 2 on a phase-1 certificate: the largest verified box S = mu +- r sigma."""
     if target not in ("state-wise", "tube"):
         raise CertsymError(f"unknown target {target!r} (state-wise or tube)")
@@ -438,12 +491,20 @@ def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=pri
                            deadline=t0 + time_budget)
     W = weight_box(bnn, r)
     mass = radius_mass_lower(r, bnn.n_bayes)
+    box = {"radius": _q(r)}
+    shaped = None
+    if shape and time.time() < t0 + time_budget and cover.level_points is not None and len(cover.level_points):
+        shaped = shape_box(tests, bnn, root, r, cover.level_points, log, max_boxes,
+                           deadline=t0 + time_budget)
+    if shaped is not None and shaped[2] > mass:
+        W, cover, mass, r_inner = shaped
+        box = {"inner_radius": _q(r_inner)}
     claimed = short_lower(mass)
     section = {
         "target": target,
         "network": network_json(bnn),
         "bayes_index": [[p, i] for p, i in bnn.bayes_index],
-        "boxes": [{"radius": _q(r), "lo": [_q(v) for v in W.exact_lo],
+        "boxes": [{**box, "lo": [_q(v) for v in W.exact_lo],
                    "hi": [_q(v) for v in W.exact_hi], "cover": encode_cover(cover, target)}],
         "mass_lower_bound": _q(claimed),
     }
@@ -451,7 +512,10 @@ def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=pri
     for node in section["boxes"][0]["cover"]["nodes"]:
         if node[0] == "l":
             counts[node[1]] = counts.get(node[1], 0) + 1
-    stats = {"target": target, "box_radius_float": float(r), "mass_float": float(claimed),
+    stats = {"target": target, "mass_float": float(claimed),
+             "box_radius_float": float(Fraction(box.get("radius", box.get("inner_radius")))),
+             "shaped": "inner_radius" in box, "uniform_r_float": float(r),
+             "mass_uniform_S_float": float(short_lower(radius_mass_lower(r, bnn.n_bayes))),
              "cover_leaves": cover.leaves, "leaf_reasons": counts,
              "time_phase2_s": round(time.time() - t0, 2)}
     return section, stats

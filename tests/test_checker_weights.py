@@ -42,6 +42,7 @@ def made():
 
 
 def certify_weights_quiet(cert, s, bnn, **kw):
+    kw.setdefault("shape", False)          # the uniform box S (tests below edit its radius)
     return Wt.certify_weights(cert, s, bnn, log=quiet, **kw)
 
 
@@ -592,3 +593,18 @@ def refine(cover, depth):
         else:
             sub(box, 0, node)
     return {"root": cover["root"], "nodes": out}
+
+
+def test_shaped_box_with_inner_radius(made):
+    """A box shaped per weight carries inner_radius: it must contain mean +- r*std."""
+    c = copy.deepcopy(made["cert"])
+    section, stats = Wt.certify_weights(c, made["system"], made["bnn"], log=quiet, shape=True)
+    c["weights"] = section
+    box = box0(c)
+    if "inner_radius" not in box:
+        pytest.skip("the shaped box did not beat S on this benchmark")
+    r = accepts(c)
+    assert r["box_radius"] == box["inner_radius"]
+    bad = copy.deepcopy(c)
+    box0(bad)["inner_radius"] = q(Fraction(box["inner_radius"]) * 2)
+    assert check_certificate(bad)["verdict"] == "REJECT"
