@@ -207,8 +207,11 @@ def cmd_latex(args) -> int:
 
 def cmd_plot(args) -> int:
     from .export import plot_certificate
-    cert = certificate.read(args.certificate)
-    system, bnn = _load(_system_of(cert, args.system))
+    if args.certificate.endswith(".toml"):          # a system without certificate
+        cert, (system, bnn) = None, _load(args.certificate)
+    else:
+        cert = certificate.read(args.certificate)
+        system, bnn = _load(_system_of(cert, args.system))
     out = Path(args.output) if args.output else Path(args.certificate).with_suffix(".png")
     plot_certificate(cert, system, bnn, out)
     print(f"wrote {out}")
@@ -274,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     lx.add_argument("--fragment", action="store_true", help="a body to \\input into a paper")
     lx.set_defaults(func=cmd_latex)
     pl = sub.add_parser("plot", help="zero level set, sets and closed-loop trajectories")
-    pl.add_argument("certificate")
+    pl.add_argument("certificate", help="a certificate, or a system file (no B: mean-network paths)")
     pl.add_argument("--system", default=None)
     pl.add_argument("-o", "--output", default=None, help="default: CERT.png")
     pl.set_defaults(func=cmd_plot)

@@ -213,18 +213,19 @@ def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle, Circle
     from .simulate import simulate, sample_region
-    b = cert["barrier"]
     n = system.n
-    B = P.decode(b["B"], n)
-    Bf = P.to_floats(B)
+    Bf = P.to_floats(P.decode(cert["barrier"]["B"], n)) if cert else None
     center = [float((a + c) / 2) for a, c in system.initial.bounding_box()]
     pairs = [(0, 1)] if n == 2 else [(i, i + 1) for i in range(min(n - 1, 3))]
-    w = cert.get("weights")
+    w = cert.get("weights") if cert else None
     fig, axes = plt.subplots(1, len(pairs) + (1 if w else 0), figsize=(5.2 * (len(pairs) + (1 if w else 0)), 4.6))
     axes = np.atleast_1d(axes)
     dom = system.domain.bounding_box()
     rng = np.random.default_rng(seed)
     trajs_in, trajs_out = [], []
+    if not cert:     # no certificate: the mean network's closed loop from Theta
+        for x0 in sample_region(system.initial, rng, n_traj * 2):
+            trajs_in.append(simulate(system, lambda t, x: bnn.forward(x[None])[0], x0, 15.0)[1])
     if w:
         box = w["boxes"][0]
         lo = np.array([float(Fraction(v)) for v in box["lo"]])
@@ -246,12 +247,13 @@ def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed:
         GI, GJ = np.meshgrid(gi, gj)
         pts = np.tile(center, (GI.size, 1))
         pts[:, i], pts[:, j] = GI.ravel(), GJ.ravel()
-        val = sum(c * np.prod(pts ** np.array(e), axis=1) for e, c in Bf.items()).reshape(GI.shape)
-        ax.contourf(GI, GJ, val, levels=[0, np.inf], colors=["#d9f0d3"], alpha=0.8)
-        ax.contour(GI, GJ, val, levels=[0], colors="green", linewidths=2)
-        _draw_region(ax, system.initial, i, j, "blue", "Theta")
+        if Bf is not None:
+            val = sum(c * np.prod(pts ** np.array(e), axis=1) for e, c in Bf.items()).reshape(GI.shape)
+            ax.contourf(GI, GJ, val, levels=[0, np.inf], colors=["#d9f0d3"], alpha=0.8)
+            ax.contour(GI, GJ, val, levels=[0], colors="green", linewidths=2)
+        _draw_region(ax, system.initial, i, j, "blue", "Theta", center)
         for reg in system.unsafe:
-            _draw_region(ax, reg, i, j, "red", "X_u")
+            _draw_region(ax, reg, i, j, "red", "X_u", center)
         for X in trajs_in:
             ax.plot(X[:, i], X[:, j], color="black", lw=0.8)
         for X in trajs_out:
@@ -260,7 +262,9 @@ def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed:
         ax.set_ylim(gj[0], gj[-1])
         ax.set_xlabel(system.states[i])
         ax.set_ylabel(system.states[j])
-        title = f"{system.title}: B = 0 (green)" + ("" if n == 2 else " slice through Theta centre")
+        head = "B = 0 (green)" if cert else "no certificate; mean-network paths"
+        title = f"{system.title}: {head}" + ("" if n == 2 else
+                                                     ", slice through Theta's centre; paths projected")
         ax.set_title(title, fontsize=9)
     if w:
         ax = axes[-1]
@@ -282,14 +286,21 @@ def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed:
     return out
 
 
-def _draw_region(ax, region, i, j, color, label):
+def _draw_region(ax, region, i, j, color, label, at):
+    """The slice of a region through the point `at` in the coordinates other than i, j."""
     from matplotlib.patches import Rectangle, Circle
+    others = [k for k in range(len(at)) if k not in (i, j)]
     if region.kind == "box":
+        if any(not float(region.box[k][0]) <= at[k] <= float(region.box[k][1]) for k in others):
+            return
         (a, b_), (c, d) = region.box[i], region.box[j]
         ax.add_patch(Rectangle((float(a), float(c)), float(b_ - a) or 1e-3, float(d - c) or 1e-3,
                                fill=True, alpha=0.4, color=color, label=label))
     elif region.kind == "ball":
-        ax.add_patch(Circle((float(region.center[i]), float(region.center[j])), float(region.radius),
+        r2 = float(region.radius) ** 2 - sum((float(region.center[k]) - at[k]) ** 2 for k in others)
+        if r2 <= 0:
+            return
+        ax.add_patch(Circle((float(region.center[i]), float(region.center[j])), r2 ** 0.5,
                             alpha=0.4, color=color, label=label))
     elif region.kind == "outside_box":
         (a, b_), (c, d) = region.box[i], region.box[j]

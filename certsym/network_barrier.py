@@ -277,7 +277,8 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
                 hi = mid
         return sorted(results, key=lambda z: -z[0]), lp
     lo, hi = 0.0, r_max
-    for _ in range(steps):
+    from tqdm import tqdm
+    for _ in tqdm(range(steps), desc="network LP radius", unit="step", leave=False, disable=None):
         if late():
             break
         mid = (lo + hi) / 2

@@ -143,7 +143,9 @@ def _prove_claims(prob, search, B_y, gamma_q, log) -> list[dict]:
     lie_ineqs, lie_eqs = prob.lie
     gq = P.fmpq_of(gamma_q)
     grads = [B_y.derivative(i) for i in range(n)]
-    for k, v in enumerate(prob.vertices):
+    from tqdm import tqdm
+    for k, v in enumerate(tqdm(prob.vertices, desc="exact Lie claims", unit="claim",
+                               leave=False, disable=None)):
         L = P.context(n).from_dict({})
         for i in range(n):
             s = P.fmpq_of(prob.scale[i])

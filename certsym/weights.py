@@ -388,7 +388,8 @@ def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
                            "the zero level set of B; B is not a barrier for this network")
     best = (Fraction(0), cover)
     lo, hi = 0.0, r_max
-    for _ in range(steps):
+    from tqdm import tqdm
+    for _ in tqdm(range(steps), desc="weight-box radius", unit="step", leave=False, disable=None):
         if deadline is not None and time.time() > deadline:
             log("  time budget reached: keeping the best verified radius")
             break
