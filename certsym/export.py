@@ -166,6 +166,11 @@ def latex_appendix(cert: dict, cert_path: str = "CERT.json", fragment: bool = Fa
             r = Fraction(box["radius"])
             out.append(f"The box $S = \\mu \\pm r\\sigma$ has $r = {tex_rational(r)}$ "
                        f"($\\approx {float(r):.4g}$). ")
+        elif "inner_radius" in box:
+            r = Fraction(box["inner_radius"])
+            out.append("The box is shaped per weight (radii from output sensitivities on $B = 0$) "
+                       f"and contains $S = \\mu \\pm r\\sigma$ with $r = {tex_rational(r)}$ "
+                       f"($\\approx {float(r):.4g}$). ")
         m = Fraction(w["mass_lower_bound"])
         out.append(f"Proven lower bound of its Gaussian mass: $P(W) \\ge {tex_rational(m)}$ "
                    f"($\\approx {float(m):.6g}$). ")
@@ -188,7 +193,8 @@ def _results_table(cert: dict) -> str:
     b = cert["barrier"]
     paper = cert.get("meta", {}).get("paper", {}) or {}
     w = cert.get("weights")
-    ours_r = tex_rational(w["boxes"][0]["radius"]) if w and "radius" in w["boxes"][0] else "--"
+    b0 = w["boxes"][0] if w else {}
+    ours_r = tex_rational(b0.get("radius", b0.get("inner_radius"))) if w else "--"
     ours_m = f"{float(Fraction(w['mass_lower_bound'])):.4g}" if w else "--"
     gamma = f"{float(Fraction(b['gamma'])):.4g}" if b.get("gamma") else "--"
     rows = [("this certificate", gamma, f"${ours_r}$", ours_m, "--"),

@@ -46,8 +46,9 @@ def test_latex_numbers_are_the_certificate(cert_and_system):
     assert tex.startswith("\\documentclass") and tex.rstrip().endswith("\\end{document}")
     g = re.search(r"\\gamma = (\S+) \\quad", tex).group(1)
     assert _frac(g) == Fraction(cert["barrier"]["gamma"])
-    r = re.search(r"has \$r = (.+?)\$", tex).group(1)
-    assert _frac(r) == Fraction(cert["weights"]["boxes"][0]["radius"])
+    r = re.search(r"(?:has|with) \$r = (.+?)\$", tex).group(1)
+    box = cert["weights"]["boxes"][0]
+    assert _frac(r) == Fraction(box.get("radius", box.get("inner_radius")))
     m = re.search(r"P\(W\) \\ge (.+?)\$", tex).group(1)
     assert _frac(m) == Fraction(cert["weights"]["mass_lower_bound"])
     # every B coefficient appears exactly
