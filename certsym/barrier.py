@@ -5,12 +5,23 @@ The conditions (docs/CERTIFICATE.md has the exact identities):
   L_v - lambda_v B >= eps on the Lie region for every vertex v of (e, delta0, delta1),
 where L_v = grad B . (F0 + delta0 + (F1 + delta1)(p + e)), e = +-gamma and delta the Taylor
 remainder bounds. The product lambda_v * B is bilinear, so the search alternates (no BMI
-solver): with lambda fixed, B is an SOS program (maximize a common margin t); with B fixed,
-lambda and gamma are (maximize gamma at margin t_min). Everything numerical happens in scaled
-coordinates y = (x - c) / s where the Lie region is about [-1, 1]^n; the final exact proof is
-mapped back to x exactly (substitution and Gram congruence).
-"""
+solver) between B steps (lambda fixed: an SOS program in B) and lambda steps (B fixed: an
+SOS program in lambda, and gamma).
 
+Search (Search.run):
+  1. B steps with constant lambda, maximizing the common margin of all claims (balanced).
+  2. If none is feasible at gamma = 0: lambda steps (maximize the level-set margin) alternate
+     with *decoupled* B steps, which keep the set claims as hard constraints (margin TS_HARD)
+     and maximize the level-set margin only. The set claims do not involve lambda, so they
+     can always be met; a balanced B step instead trades the level-set margin against the set
+     margins and stalls. A balanced B step re-centres the first feasible B.
+  3. gamma growth: a lambda step gives the largest gamma for the current B; then a B step
+     with those lambdas is tried at a multiple of it (it usually has much more room), the
+     factor adapting to success and failure; a B step at 0.995 gamma re-centres otherwise.
+Everything numerical happens in scaled coordinates y = (x - c) / s where the Lie region is
+about [-1, 1]^n; the final exact proof is mapped back to x exactly (substitution and Gram
+congruence). Every solve is only a hint: the exact stage (proof.py) proves each claim.
+"""
 from __future__ import annotations
 
 import itertools
@@ -31,6 +42,10 @@ from .taylor import affine_in_control, taylor_model
 
 T_MIN = 1e-4          # the margin the level-set condition keeps while gamma grows
 TS_HARD = 1e-3        # set margin (B(theta_c) = 1 units) the decoupled B step keeps
+# Clarabel stores a dense (m(m+1)/2)^2 block per m x m Gram matrix (and factors it): m = 120
+# (degree 3 monomials in 7 variables) needs more than 10 GB and minutes per solve, in the
+# search and again in the exact stage. Larger programs are refused up front.
+MAX_GRAM = 100
 
 
 def even_ceil(d: int) -> int:
@@ -176,6 +191,14 @@ class Search:
         self.deg_lambda = self.D_lie - prob.deg_B
         self.D_set = even_ceil(prob.deg_B)
         self.solves = 0
+        self.gram_size = len(P.monomials(n, max(self.D_lie, self.D_set) // 2))
+        if self.gram_size > MAX_GRAM:
+            t = self.gram_size * (self.gram_size + 1) // 2
+            raise NotCertified(
+                f"deg B = {prob.deg_B} needs Lie claims of degree {self.D_lie} in {n} variables, "
+                f"i.e. Gram matrices of size {self.gram_size} (limit {MAX_GRAM}); Clarabel keeps "
+                f"a dense {t} x {t} block ({t * t * 8 / 2 ** 30:.1f} GB) per such matrix, in the "
+                f"search and in the exact stage: use a lower degree")
 
     # --- pieces of LinPolys
     def _sos_side(self, prog: SOSProgram, ineqs, eqs, D):
@@ -337,7 +360,7 @@ class Search:
             self.log(f"  init lambda = {c0:+.1f}: margins sets {ts:.3g}, level set {tl:.3g}")
             if B is not None and (best is None or min(ts, tl) > min(best[1], best[2])):
                 best = (B, ts, tl, lam)
-            if min(ts, tl) > T_MIN:
+            if min(ts, tl) > T_MIN or (best is not None and over()):
                 break
         if best is None:
             raise NotCertified("barrier search: every initial SOS program failed "
@@ -367,13 +390,13 @@ class Search:
             best_g = max(best_g, g)
             # B step at a larger gamma with these lambdas (it often has far more room than
             # the lambda step shows); on failure shrink the factor, finally re-centre at g
-            step = None
+            step, tried = None, []
             while factor > 1.02:
                 if over():
                     break
                 target = best_g * factor
                 B_new, ts, tl = self.step_B(lam_new, target)
-                self.log(f"      try B step at gamma {target:.4g}: margins {ts:.3g}, {tl:.3g}")
+                tried.append(f"{target:.4g}")
                 if B_new is not None and min(ts, tl) > 10 * T_MIN:
                     step = (B_new, target, ts, tl)
                     factor = min(1 + 2 * (factor - 1), 4.0)
@@ -388,7 +411,8 @@ class Search:
                 step = (B_new, 0.995 * g, ts, tl)
                 factor = 1.1
             B, g_b, ts, tl = step
-            self.log(f"    B step at gamma {g_b:.4g}: margins sets {ts:.3g}, level set {tl:.3g}")
+            self.log(f"    B step at gamma {g_b:.4g} (tried {', '.join(tried) or '-'}): "
+                     f"margins sets {ts:.3g}, level set {tl:.3g}")
             candidates.append((B, g_b))
             best_g = max(best_g, g_b)
         return sorted(candidates, key=lambda c: -c[1])

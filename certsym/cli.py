@@ -45,7 +45,9 @@ def cmd_barrier(args) -> int:
     _log(f"certsym barrier {system.name}: deg p = {deg_p}, deg B = {deg_b}, fit = {args.fit}")
     t0 = time.time()
     cert = certify_barrier(system, bnn, deg_p=deg_p, deg_B=deg_b, fit=args.fit,
-                           taylor_degree=args.taylor_degree, seed=args.seed, log=_log)
+                           taylor_degree=args.taylor_degree, seed=args.seed, log=_log,
+                           deg_B_max=args.deg_b_max, search_time=args.search_time)
+    deg_b = cert["meta"]["deg_B"]
     verdict = checker.check_certificate(cert, str(system.source_path))
     if verdict["verdict"] != "ACCEPT":
         raise NotCertified(f"{system.name}: the generated certificate fails its own check "
@@ -252,6 +254,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     b = sub.add_parser("barrier", help="phase 1: barrier certificate for p +- gamma")
     _barrier_options(b)
+    b.add_argument("--deg-b-max", type=int, default=None,
+                   help="if no barrier of degree --deg-b is found, retry with degree +2, ... up "
+                        "to this (e.g. pendulum_all: --deg-b-max 4)")
+    b.add_argument("--search-time", type=float, default=40.0,
+                   help="seconds for the numerical barrier search (default 40)")
     b.set_defaults(func=cmd_barrier)
     w = sub.add_parser("weights", help="phase 2: add a verified safe weight set to a certificate")
     w.add_argument("certificate")

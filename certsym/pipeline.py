@@ -53,18 +53,32 @@ def fit_p(system: System, bnn: BNN, degree: int, method: str, rng, log):
 
 def certify_barrier(system: System, bnn: BNN, deg_p: int = 2, deg_B: int = 2,
                     fit: str = "region", taylor_degree: int = 5, seed: int = 0,
-                    max_candidates: int = 6, log=print) -> dict:
-    """Run phase 1; return the certificate dict (not yet checked or written)."""
+                    max_candidates: int = 6, log=print, deg_B_max: int | None = None,
+                    search_time: float = 40.0) -> dict:
+    """Run phase 1; return the certificate dict (not yet checked or written).
+
+    deg_B_max: when the search finds no barrier of degree deg_B, retry with deg_B + 2, ...
+    up to deg_B_max. search_time: seconds for the numerical search (all degrees together;
+    each degree gets at least a quarter of it)."""
     t0 = time.time()
     rng = np.random.default_rng(seed)
     p, fit_err, n_fit = fit_p(system, bnn, deg_p, fit, rng, log)
-    prob = make_problem(system, p, deg_B, taylor_degree)
-    log(f"  {len(prob.vertices)} Lie vertices, {len(prob.pieces)} unsafe pieces, "
-        f"Taylor remainders: " + ", ".join(
-            f"{m.state}:[{float(m.R0[0]):.2g},{float(m.R0[1]):.2g}]" for m in prob.models
-            if m.R0 != (0, 0)) or "none")
-    search = Search(prob, log=log)
-    candidates = search.run()
+    degrees = [deg_B] + list(range(deg_B + 2, (deg_B_max or deg_B) + 1, 2))
+    for k, deg_B in enumerate(degrees):
+        prob = make_problem(system, p, deg_B, taylor_degree)
+        log(f"  {len(prob.vertices)} Lie vertices, {len(prob.pieces)} unsafe pieces, "
+            f"Taylor remainders: " + ", ".join(
+                f"{m.state}:[{float(m.R0[0]):.2g},{float(m.R0[1]):.2g}]" for m in prob.models
+                if m.R0 != (0, 0)) or "none")
+        try:
+            search = Search(prob, log=log)
+            candidates = search.run(time_budget=max(search_time - (time.time() - t0),
+                                                    search_time / 4))
+            break
+        except NotCertified as exc:
+            if k + 1 == len(degrees):
+                raise
+            log(f"  deg B = {deg_B}: {exc}; trying deg B = {degrees[k + 1]}")
     t_search = time.time() - t0
     n = system.n
     log(f"  search: best gamma {candidates[0][1]:.5g} ({search.solves} SOS solves, "
