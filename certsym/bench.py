@@ -16,20 +16,27 @@ from .system import load_system
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH_DIR = ROOT / "examples" / "benchmarks"
+VARIANT_DIR = ROOT / "examples" / "variants"
 ORDER = ["unstable_lds", "unstable_lds_all", "pendulum", "pendulum_all", "collision_avoidance",
          "collision_avoidance_all", "dubins_car", "oscillator", "academic_3d",
-         "bicycle_steering", "chesi_4d", "lalo20"]
+         "bicycle_steering", "bicycle_steering_box", "chesi_4d", "lalo20"]
+
+
+def toml_path(name: str) -> Path:
+    """A bundled benchmark, or a documented variant (examples/variants)."""
+    path = BENCH_DIR / f"{name}.toml"
+    return path if path.exists() else VARIANT_DIR / f"{name}.toml"
 README_BEGIN = "<!-- bench table begin -->"
 README_END = "<!-- bench table end -->"
 
 
 def run_one(name: str, out_dir: Path, extra: list[str], log) -> dict:
     """Run `certsym generate` and `certsym check` in subprocesses (fresh memory, timing)."""
-    system = load_system(BENCH_DIR / f"{name}.toml")
+    system = load_system(toml_path(name))
     out = out_dir / f"{name}.json"
     t0 = time.time()
     gen = subprocess.run([sys.executable, "-m", "certsym", "generate",
-                          str(BENCH_DIR / f"{name}.toml"), "-o", str(out), *extra],
+                          str(toml_path(name)), "-o", str(out), *extra],
                          capture_output=True, text=True)
     t_gen = time.time() - t0
     row = {"name": name, "title": system.title, "paper": system.paper, "time_generate_s": round(t_gen, 1)}
@@ -40,7 +47,7 @@ def run_one(name: str, out_dir: Path, extra: list[str], log) -> dict:
         return row
     t0 = time.time()
     chk = subprocess.run([sys.executable, "-m", "certsym", "check", "--json", str(out),
-                          "--system", str(BENCH_DIR / f"{name}.toml")], capture_output=True, text=True)
+                          "--system", str(toml_path(name))], capture_output=True, text=True)
     row["time_check_s"] = round(time.time() - t0, 1)
     verdict = json.loads(chk.stdout) if chk.stdout.strip().startswith("{") else {"verdict": "REJECT"}
     cert = certificate.read(out)
@@ -51,9 +58,12 @@ def run_one(name: str, out_dir: Path, extra: list[str], log) -> dict:
         "route": meta.get("route", "sos"),
         "deg_B": meta.get("deg_B"),
         "gamma": cert["barrier"].get("gamma"),
-        "r": w["boxes"][0].get("radius") if w else None,
+        "r": (w["boxes"][0].get("radius") or w["boxes"][0].get("inner_radius")) if w else None,
         "mass": w.get("mass_lower_bound"),
         "leaves": meta.get("phase2", {}).get("cover_leaves"),
+        "shaped": meta.get("phase2", {}).get("shaped", False),
+        "uniform_r": meta.get("phase2", {}).get("uniform_r_float"),
+        "uniform_mass": meta.get("phase2", {}).get("mass_uniform_S_float"),
         "time_phase1_s": meta.get("time_phase1_s"),
         "time_phase2_s": meta.get("phase2", {}).get("time_phase2_s"),
     })
@@ -67,22 +77,28 @@ def _f(q, digits=3):
     return f"{float(Fraction(q)):.{digits}g}"
 
 
+def _g(v, digits=3):
+    return "-" if v is None else f"{v:.{digits}g}"
+
+
 def markdown(rows: list[dict]) -> str:
-    head = ("| benchmark | route | deg B | gamma | r of S | mass of S (proven) | paper r_S | "
-            "paper P_S | paper P_SWB | Lechner r / P | leaves | phase 1 s | phase 2 s | check s |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    head = ("| benchmark | route | deg B | gamma | r (S inside W) | mass of W (proven) | "
+            "uniform S at generation: r / mass | paper r_S | paper P_S | paper P_SWB | "
+            "Lechner r / P | leaves | phase 1 s | phase 2 s | check s |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in rows:
         p = r.get("paper", {})
         lech = f"{p['lechner_r']} / {p['lechner_P']}" if "lechner_r" in p else "-"
         if r.get("status") != "ACCEPT":
-            lines.append(f"| {r['title']} | not certified: {r.get('reason', '?')} | | | | | "
+            lines.append(f"| {r['title']} | not certified: {r.get('reason', '?')} | | | | | | "
                          f"{p.get('r_S', '-')} | {p.get('P_S', '-')} | {p.get('P_SWB', '-')} | "
                          f"{lech} | | | | |")
             continue
         lines.append(
             f"| {r['title']} | {r['route']} | {r['deg_B']} | {_f(r['gamma'])} | {_f(r['r'])} | "
-            f"{_f(r['mass'], 4)} | {p.get('r_S', '-')} | {p.get('P_S', '-')} | "
+            f"{_f(r['mass'], 4)}{' (shaped box)' if r.get('shaped') else ''} | "
+            f"{_g(r.get('uniform_r'))} / {_g(r.get('uniform_mass'))} | {p.get('r_S', '-')} | {p.get('P_S', '-')} | "
             f"{p.get('P_SWB', '-')} | {lech} | {r.get('leaves', '-')} | "
             f"{r.get('time_phase1_s', '-')} | {r.get('time_phase2_s', '-')} | "
             f"{r.get('time_check_s', '-')} |")
@@ -102,7 +118,7 @@ def update_readme(table: str, readme: Path = ROOT / "README.md") -> None:
 
 def main(names: list[str], out_dir: Path, extra: list[str], write_readme: bool, log=print) -> int:
     names = names or ORDER
-    unknown = [n for n in names if not (BENCH_DIR / f"{n}.toml").exists()]
+    unknown = [n for n in names if not toml_path(n).exists()]
     if unknown:
         from .errors import CertsymError
         raise CertsymError(f"unknown benchmark(s): {', '.join(unknown)}")
@@ -128,7 +144,7 @@ def interval_throughput(name: str = "unstable_lds", n_boxes: int = 100_000, n_mp
     from mpmath import iv
     from . import weights as Wt
     from .controller import BNN
-    system = load_system(BENCH_DIR / f"{name}.toml")
+    system = load_system(toml_path(name))
     bnn = BNN.load(system.weights_path, system.n)
     W = Wt.weight_box(bnn, Fraction(2))
     rng = np.random.default_rng(0)
@@ -170,18 +186,18 @@ def phase1(names: list[str], out_dir: Path, write_readme: bool, log=print) -> in
     rows = []
     t_all = time.time()
     for name in names:
-        system = load_system(BENCH_DIR / f"{name}.toml")
+        system = load_system(toml_path(name))
         out = out_dir / f"{name}.json"
         t0 = time.time()
-        r = subprocess.run([sys.executable, "-m", "certsym", "barrier", str(BENCH_DIR / f"{name}.toml"),
-                            "-o", str(out)], capture_output=True, text=True)
+        r = subprocess.run([sys.executable, "-m", "certsym", "barrier", str(toml_path(name)),
+                            "-o", str(out), "--deg-b-max", "4"], capture_output=True, text=True)
         row = {"name": name, "title": system.title, "paper": system.paper,
                "time_s": round(time.time() - t0, 1)}
         if r.returncode == 0:
             cert = certificate.read(out)
             t1 = time.time()
             chk = subprocess.run([sys.executable, "-m", "certsym", "check", str(out), "--system",
-                                  str(BENCH_DIR / f"{name}.toml")], capture_output=True, text=True)
+                                  str(toml_path(name))], capture_output=True, text=True)
             meta = cert["meta"]
             row.update({"status": "ACCEPT" if chk.returncode == 0 else "REJECT",
                         "deg_p": meta["deg_p"], "deg_B": meta["deg_B"],

@@ -188,7 +188,9 @@ def _sos_route(system, bnn, args) -> dict:
     deg_b = args.deg_b if args.deg_b is not None else int(system.paper.get("deg_B", 2))
     _log(f"certsym generate {system.name}: sos route, deg p = {deg_p}, deg B = {deg_b}")
     cert = certify_barrier(system, bnn, deg_p=deg_p, deg_B=deg_b, fit=args.fit,
-                           taylor_degree=args.taylor_degree, seed=args.seed, log=_log)
+                           taylor_degree=args.taylor_degree, seed=args.seed, log=_log,
+                           deg_B_max=args.deg_b_max or max(deg_b, 4),
+                           search_time=args.search_time)
     cert["meta"]["route"] = "sos"
     section, stats = certify_weights(cert, system, bnn, target=args.target, log=_log,
                                      max_boxes=args.max_boxes)

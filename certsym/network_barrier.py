@@ -73,10 +73,14 @@ class Samples:
         for region in self.system.unsafe:
             if region.kind == "outside_box":
                 for i, (lo, hi) in enumerate(region.box):
-                    for side in (float(lo), float(hi)):
+                    for side, end in ((float(lo), dom[i, 0]), (float(hi), dom[i, 1])):
                         Xs = rng.uniform(dom[:, 0], dom[:, 1], size=(k, len(dom)))
                         Xs[:, i] = side        # the face: B < 0 there keeps B = 0 inside
                         out.append(Xs)
+                        if end != side:        # and the slab beyond it (the claim's set)
+                            Ys = rng.uniform(dom[:, 0], dom[:, 1], size=(k, len(dom)))
+                            Ys[:, i] = rng.uniform(min(side, end), max(side, end), size=k)
+                            out.append(Ys)
             elif region.kind in ("box", "ball"):
                 out.append(sample_region(region, rng, 4 * k))
                 if region.kind == "box":
