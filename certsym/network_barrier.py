@@ -303,7 +303,7 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
 
 def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: int = 0,
             log=print, max_boxes: int = 200_000, cegis_rounds: int = 4, t_min: float = 1e-4,
-            time_budget: float = 300.0):
+            time_budget: float = 180.0):
     """The whole network route: LP hint, exact Theta/X_u claims, rigorous cover.
 
     Returns the certificate dict (barrier with level_set "cover", and weights)."""

@@ -477,7 +477,7 @@ def network_json(bnn) -> dict:
 
 def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=print,
                     max_boxes: int = 200_000, r_max: float = 8.0,
-                    time_budget: float = 420.0, shape: bool = True) -> dict:
+                    time_budget: float = 180.0, shape: bool = True) -> dict:
     """Phase 2 on a phase-1 certificate: the largest verified box S = mu +- r sigma."""
     if target not in ("state-wise", "tube"):
         raise CertsymError(f"unknown target {target!r} (state-wise or tube)")
