@@ -135,16 +135,24 @@ def barrier_section(system, prob, p, gamma_q, B_x, claims) -> dict:
 
 
 def prove_set_claims(prob, B_y, log) -> list[dict]:
-    """B >= eps on Theta and B <= -eps on every unsafe piece, exactly."""
+    """B >= eps on Theta and B <= -eps on every unsafe piece, exactly. A claim that fails
+    at the degree of B is retried once with multipliers of two degrees more."""
     n = prob.n
     D_set = even_ceil(prob.deg_B)
     eps = P.fmpq_of(MARGIN)
+
+    def prove(target, ineqs, eqs, what):
+        try:
+            return prove_sos(target, ineqs, eqs, D_set, n, what)
+        except CertsymError:
+            return prove_sos(target, ineqs, eqs, D_set + 2, n, what)
+
     claims = []
-    sos = prove_sos(B_y - eps, *prob.theta, D_set, n, "initial-set claim")
+    sos = prove(B_y - eps, *prob.theta, "initial-set claim")
     claims.append({"kind": "initial", "margin": fraction_str(MARGIN),
                    **claim_json(to_x(sos, prob.center, prob.scale, n))})
     for i, (ineqs, eqs) in enumerate(prob.pieces):
-        sos = prove_sos(-B_y - eps, ineqs, eqs, D_set, n, f"unsafe-piece {i} claim")
+        sos = prove(-B_y - eps, ineqs, eqs, f"unsafe-piece {i} claim")
         claims.append({"kind": "unsafe", "piece": i, "margin": fraction_str(MARGIN),
                        **claim_json(to_x(sos, prob.center, prob.scale, n))})
     return claims
