@@ -242,6 +242,11 @@ def _barrier_options(b) -> None:
     b.add_argument("--taylor-degree", type=int, default=5)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("-o", "--output", default=None, help="default: certificates/NAME.json")
+    b.add_argument("--deg-b-max", type=int, default=None,
+                   help="if no barrier of degree --deg-b is found, retry with degree +2, ... up "
+                        "to this (e.g. pendulum_all: --deg-b-max 4)")
+    b.add_argument("--search-time", type=float, default=40.0,
+                   help="seconds for the numerical barrier search (default 40)")
 
 
 def _weights_options(w) -> None:
@@ -256,11 +261,6 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     b = sub.add_parser("barrier", help="phase 1: barrier certificate for p +- gamma")
     _barrier_options(b)
-    b.add_argument("--deg-b-max", type=int, default=None,
-                   help="if no barrier of degree --deg-b is found, retry with degree +2, ... up "
-                        "to this (e.g. pendulum_all: --deg-b-max 4)")
-    b.add_argument("--search-time", type=float, default=40.0,
-                   help="seconds for the numerical barrier search (default 40)")
     b.set_defaults(func=cmd_barrier)
     w = sub.add_parser("weights", help="phase 2: add a verified safe weight set to a certificate")
     w.add_argument("certificate")
