@@ -207,7 +207,8 @@ def phase1(names: list[str], out_dir: Path, write_readme: bool, log=print) -> in
                         "time_check_s": round(time.time() - t1, 1)})
         else:
             row["status"] = "not certified"
-            row["reason"] = (r.stderr.strip().splitlines() or ["?"])[-1].replace("certsym: ", "")
+            row["reason"] = (r.stderr.strip().splitlines() or ["?"])[-1].replace(
+                "certsym: ", "").replace("not certified: ", "", 1)
         log(f"{name}: {row['status']} gamma {row.get('gamma')}")
         rows.append(row)
     lines = ["| benchmark | deg p | deg B | gamma (certified) | paper gamma | sampled fit error of p | "

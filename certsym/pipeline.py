@@ -166,7 +166,9 @@ def _prove_claims(prob, search, B_y, gamma_q, log) -> list[dict]:
     gq = P.fmpq_of(gamma_q)
     grads = [B_y.derivative(i) for i in range(n)]
     from tqdm import tqdm
-    for k, v in enumerate(tqdm(prob.vertices, desc="exact Lie claims", unit="claim",
+    # with gamma = 0 the vertices e = -gamma and e = +gamma coincide: one claim each
+    vertices = [v for v in prob.vertices if gamma_q != 0 or v.e_sign == 1]
+    for k, v in enumerate(tqdm(vertices, desc="exact Lie claims", unit="claim",
                                leave=False, disable=None)):
         L = P.context(n).from_dict({})
         for i in range(n):
