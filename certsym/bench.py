@@ -211,17 +211,7 @@ def phase1(names: list[str], out_dir: Path, write_readme: bool, log=print) -> in
                 "certsym: ", "").replace("not certified: ", "", 1)
         log(f"{name}: {row['status']} gamma {row.get('gamma')}")
         rows.append(row)
-    lines = ["| benchmark | deg p | deg B | gamma (certified) | paper gamma | sampled fit error of p | "
-             "phase 1 s | check s |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        pg = r["paper"].get("gamma", "-")
-        if r["status"] == "ACCEPT":
-            lines.append(f"| {r['title']} | {r['deg_p']} | {r['deg_B']} | {_f(r['gamma'], 4)} | {pg} | "
-                         f"{r['fit_error']:.3g} | {r['time_phase1_s']} | {r['time_check_s']} |")
-        else:
-            lines.append(f"| {r['title']} | | | not certified: {r['reason']} | {pg} | | "
-                         f"{r['time_s']} | |")
-    table = "\n".join(lines) + "\n"
+    table = phase1_table(rows)
     certificate.atomic_write_text(out_dir / "phase1.json", json.dumps(rows, indent=1) + "\n")
     if write_readme:
         text = (ROOT / "README.md").read_text()
@@ -232,3 +222,17 @@ def phase1(names: list[str], out_dir: Path, write_readme: bool, log=print) -> in
             text += "\n" + block + "\n"
         certificate.atomic_write_text(ROOT / "README.md", text)
     return 0
+
+
+def phase1_table(rows: list[dict]) -> str:
+    lines = ["| benchmark | deg p | deg B | gamma (certified) | paper gamma | sampled fit error of p | "
+             "phase 1 s | check s |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        pg = r["paper"].get("gamma", "-")
+        if r["status"] == "ACCEPT":
+            lines.append(f"| {r['title']} | {r['deg_p']} | {r['deg_B']} | {_f(r['gamma'], 4)} | {pg} | "
+                         f"{r['fit_error']:.3g} | {r['time_phase1_s']} | {r['time_check_s']} |")
+        else:
+            lines.append(f"| {r['title']} | | | not certified: {r['reason']} | {pg} | | "
+                         f"{r['time_s']} | |")
+    return "\n".join(lines) + "\n"
