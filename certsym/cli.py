@@ -167,8 +167,11 @@ def cmd_generate(args) -> int:
                            f"({'; '.join(verdict['reasons'][:3])}); nothing written")
     certificate.write(cert, out)
     w = cert["weights"]
-    print(f"{system.name}: route {cert['meta'].get('route', 'sos')}, box S = mu +- "
-          f"{float(eval_fraction(w['boxes'][0]['radius'])):.4g} sigma, mass >= "
+    box = w["boxes"][0]
+    r = box.get("radius", box.get("inner_radius"))
+    shape = "box S = mu +-" if "radius" in box else "shaped box containing S = mu +-"
+    print(f"{system.name}: route {cert['meta'].get('route', 'sos')}, {shape} "
+          f"{float(eval_fraction(r)):.4g} sigma, mass >= "
           f"{float(eval_fraction(w['mass_lower_bound'])):.6g}, checked ACCEPT -> {out}")
     return 0
 
