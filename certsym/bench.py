@@ -17,6 +17,7 @@ from .system import load_system
 ROOT = Path(__file__).resolve().parents[1]
 BENCH_DIR = ROOT / "examples" / "benchmarks"
 VARIANT_DIR = ROOT / "examples" / "variants"
+RESULTS_DIR = ROOT / "docs" / "results"      # tables and timings (certificates/ holds only certificates)
 ORDER = ["unstable_lds", "unstable_lds_all", "pendulum", "pendulum_all", "collision_avoidance",
          "collision_avoidance_all", "dubins_car", "oscillator", "academic_3d",
          "bicycle_steering", "bicycle_steering_box", "chesi_4d", "lalo20"]
@@ -77,6 +78,14 @@ def _f(q, digits=3):
     return f"{float(Fraction(q)):.{digits}g}"
 
 
+def _mass(q) -> str:
+    """A mass with its distance to 1 visible when it is close to 1."""
+    if q is None:
+        return "-"
+    v = float(Fraction(q))
+    return f"1 - {1 - v:.2g}" if 0.9999 < v < 1 else f"{v:.6g}"
+
+
 def _g(v, digits=3):
     return "-" if v is None else f"{v:.{digits}g}"
 
@@ -91,14 +100,15 @@ def markdown(rows: list[dict]) -> str:
         p = r.get("paper", {})
         lech = f"{p['lechner_r']} / {p['lechner_P']}" if "lechner_r" in p else "-"
         if r.get("status") != "ACCEPT":
-            lines.append(f"| {r['title']} | not certified: {r.get('reason', '?')} | | | | | | "
+            reason = r.get("reason", "?").replace("certsym: ", "").replace("not certified: ", "")
+            lines.append(f"| {r['title']} | not certified: {reason} | | | | | | "
                          f"{p.get('r_S', '-')} | {p.get('P_S', '-')} | {p.get('P_SWB', '-')} | "
                          f"{lech} | | | | |")
             continue
         lines.append(
             f"| {r['title']} | {r['route']} | {r['deg_B']} | {_f(r['gamma'])} | {_f(r['r'])} | "
-            f"{_f(r['mass'], 4)}{' (shaped box)' if r.get('shaped') else ''} | "
-            f"{_g(r.get('uniform_r'))} / {_g(r.get('uniform_mass'))} | {p.get('r_S', '-')} | {p.get('P_S', '-')} | "
+            f"{_mass(r['mass'])}{' (shaped box)' if r.get('shaped') else ''} | "
+            f"{_g(r.get('uniform_r'))} / {_mass(r.get('uniform_mass'))} | {p.get('r_S', '-')} | {p.get('P_S', '-')} | "
             f"{p.get('P_SWB', '-')} | {lech} | {r.get('leaves', '-')} | "
             f"{r.get('time_phase1_s', '-')} | {r.get('time_phase2_s', '-')} | "
             f"{r.get('time_check_s', '-')} |")
@@ -126,9 +136,10 @@ def main(names: list[str], out_dir: Path, extra: list[str], write_readme: bool, 
     rows = [run_one(n, out_dir, extra, log) for n in names]
     total = time.time() - t0
     results = {"rows": rows, "total_time_s": round(total, 1)}
-    certificate.atomic_write_text(out_dir / "bench.json", json.dumps(results, indent=1) + "\n")
+    results_dir = out_dir if out_dir.resolve() != (ROOT / "certificates").resolve() else RESULTS_DIR
+    certificate.atomic_write_text(results_dir / "bench.json", json.dumps(results, indent=1) + "\n")
     table = markdown(rows)
-    certificate.atomic_write_text(out_dir / "bench.md", table + f"\nTotal time {total:.0f} s.\n")
+    certificate.atomic_write_text(results_dir / "bench.md", table + f"\nTotal time {total:.0f} s.\n")
     if write_readme:
         update_readme(table + f"\n`certsym bench` took {total:.0f} s on this 2-core machine.\n")
     log(f"bench: {sum(r.get('status') == 'ACCEPT' for r in rows)}/{len(rows)} certified, "
@@ -212,7 +223,7 @@ def phase1(names: list[str], out_dir: Path, write_readme: bool, log=print) -> in
         log(f"{name}: {row['status']} gamma {row.get('gamma')}")
         rows.append(row)
     table = phase1_table(rows)
-    certificate.atomic_write_text(out_dir / "phase1.json", json.dumps(rows, indent=1) + "\n")
+    certificate.atomic_write_text(RESULTS_DIR / "phase1.json", json.dumps(rows, indent=1) + "\n")
     if write_readme:
         text = (ROOT / "README.md").read_text()
         block = f"{P1_BEGIN}\n{table}\n`certsym bench --phase1` took {time.time() - t_all:.0f} s.\n{P1_END}"

@@ -172,7 +172,7 @@ def cmd_generate(args) -> int:
     shape = "box S = mu +-" if "radius" in box else "shaped box containing S = mu +-"
     print(f"{system.name}: route {cert['meta'].get('route', 'sos')}, {shape} "
           f"{float(eval_fraction(r)):.4g} sigma, mass >= "
-          f"{float(eval_fraction(w['mass_lower_bound'])):.6g}, checked ACCEPT -> {out}")
+          f"{float(eval_fraction(w['mass_lower_bound'])):.10g}, checked ACCEPT -> {out}")
     return 0
 
 

@@ -177,9 +177,10 @@ def latex_appendix(cert: dict, cert_path: str = "CERT.json", fragment: bool = Fa
         out.append(f"The state cover has {len(leaves)} leaves (" + ", ".join(
             f"{_escape(k)}: {v}" for k, v in counts.items()) + ").\n\n")
     out.append(_results_table(cert))
-    name = sysd["name"]
+    system_file = _relative(cert.get("meta", {}).get("system_file")
+                            or f"examples/benchmarks/{sysd['name']}.toml")
     out.append("\\subsection*{Re-checking}\n\\begin{verbatim}\n"
-               f"certsym check {cert_path} --system examples/benchmarks/{name}.toml\n"
+               f"certsym check {cert_path} --system {system_file}\n"
                "\\end{verbatim}\n")
     body = "".join(out)
     if fragment:
@@ -187,6 +188,15 @@ def latex_appendix(cert: dict, cert_path: str = "CERT.json", fragment: bool = Fa
     return ("\\documentclass[10pt]{article}\n\\usepackage[margin=2cm]{geometry}\n"
             "\\usepackage{amsmath,amssymb,booktabs}\n\\allowdisplaybreaks\n"
             "\\begin{document}\n" + body + "\\end{document}\n")
+
+
+def _relative(path: str) -> str:
+    """A path inside the project as the project-relative path a reader can use."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return path
 
 
 def _results_table(cert: dict) -> str:
