@@ -133,13 +133,17 @@ def main(names: list[str], out_dir: Path, extra: list[str], write_readme: bool, 
         from .errors import CertsymError
         raise CertsymError(f"unknown benchmark(s): {', '.join(unknown)}")
     t0 = time.time()
-    rows = [run_one(n, out_dir, extra, log) for n in names]
+    from tqdm import tqdm
+    rows = [run_one(n, out_dir, extra, log) for n in tqdm(names, desc="benchmarks", unit="system",
+                                                          disable=None)]
     total = time.time() - t0
     results = {"rows": rows, "total_time_s": round(total, 1)}
     results_dir = out_dir if out_dir.resolve() != (ROOT / "certificates").resolve() else RESULTS_DIR
     certificate.atomic_write_text(results_dir / "bench.json", json.dumps(results, indent=1) + "\n")
     table = markdown(rows)
     certificate.atomic_write_text(results_dir / "bench.md", table + f"\nTotal time {total:.0f} s.\n")
+    for fname, tex in latex_tables(rows).items():
+        certificate.atomic_write_text(results_dir / fname, tex)
     if write_readme:
         update_readme(table + f"\n`certsym bench` took {total:.0f} s on this 2-core machine.\n")
     log(f"bench: {sum(r.get('status') == 'ACCEPT' for r in rows)}/{len(rows)} certified, "
@@ -247,3 +251,34 @@ def phase1_table(rows: list[dict]) -> str:
             lines.append(f"| {r['title']} | | | not certified: {r['reason']} | {pg} | | "
                          f"{r['time_s']} | |")
     return "\n".join(lines) + "\n"
+
+
+def latex_tables(rows: list[dict]) -> dict[str, str]:
+    """Tables in the layout of the paper's Table 1 (with Lechner et al.) and Table 2, the
+    published figures beside ours (booktabs)."""
+    out = {}
+    for table in (1, 2):
+        sel = [r for r in rows if r.get("paper", {}).get("table") == table]
+        lech = table == 1
+        cols = "l" + "r" * (9 if lech else 7)
+        head = ("Benchmark & $\\gamma$ & $r_S$ & $P_S$ & $P_{SWB}$ & "
+                + ("Lechner $r$ & Lechner $P$ & " if lech else "")
+                + "ours: route & ours: $r$ & ours: mass \\\\")
+        lines = [f"\\begin{{tabular}}{{{cols}}}", "\\toprule",
+                 " & \\multicolumn{" + ("6" if lech else "4") + "}{c}{Zeng et al. (published)} & "
+                 "\\multicolumn{3}{c}{certsym (proven)} \\\\", head, "\\midrule"]
+        for r in sel:
+            p = r["paper"]
+            pub = [str(p.get("gamma", "--")), str(p.get("r_S", "--")), str(p.get("P_S", "--")),
+                   str(p.get("P_SWB", "--"))]
+            if lech:
+                pub += [str(p.get("lechner_r", "--")), str(p.get("lechner_P", "--"))]
+            if r.get("status") == "ACCEPT":
+                ours = [r["route"], _f(r["r"]), _mass(r["mass"])]
+            else:
+                ours = ["--", "--", "not certified"]
+            lines.append(" & ".join([r["title"].replace("_", "\\_").replace("&", "\\&")] + pub + ours)
+                         + " \\\\")
+        lines += ["\\bottomrule", "\\end{tabular}"]
+        out[f"table{table}.tex"] = "\n".join(lines) + "\n"
+    return out

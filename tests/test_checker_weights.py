@@ -156,7 +156,7 @@ def test_out_reasons(made):
 
 def test_tube_target(made):
     """target tube on the repository's unstable_lds certificate (larger gamma)."""
-    barrier = json.loads((ROOT / "certificates" / "unstable_lds.json").read_text())["barrier"]
+    barrier = json.loads((ROOT / "certificates" / "phase1" / "unstable_lds.json").read_text())["barrier"]
     c = with_cover(made, Wt.cover_root(made["system"]), Fraction(1, 4), "tube", barrier)
     assert leaf_indices(c, "tube")
     r = accepts(c, system_path=str(TOML))
