@@ -24,9 +24,14 @@ ORDER = ["unstable_lds", "unstable_lds_all", "pendulum", "pendulum_all", "collis
 
 
 def toml_path(name: str) -> Path:
-    """A bundled benchmark, or a documented variant (examples/variants)."""
+    """A bundled benchmark, or a documented variant (examples/variants); relative to the
+    project when run from it, so that certificates name portable system files."""
     path = BENCH_DIR / f"{name}.toml"
-    return path if path.exists() else VARIANT_DIR / f"{name}.toml"
+    path = path if path.exists() else VARIANT_DIR / f"{name}.toml"
+    try:
+        return path.relative_to(Path.cwd())
+    except ValueError:
+        return path
 README_BEGIN = "<!-- bench table begin -->"
 README_END = "<!-- bench table end -->"
 
