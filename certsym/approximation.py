@@ -8,7 +8,6 @@ sampled error is a report, not a bound: soundness comes from the later remainder
 
 from __future__ import annotations
 
-import itertools
 from fractions import Fraction
 from typing import Callable, Sequence
 
@@ -30,12 +29,8 @@ def monomials(n: int, degree: int) -> list[tuple[int, ...]]:
         raise CertsymError(f"number of variables must be a positive integer, got {n!r}")
     if not isinstance(degree, (int, np.integer)) or degree < 0:
         raise CertsymError(f"degree must be a non-negative integer, got {degree!r}")
-    out: list[tuple[int, ...]] = []
-    for d in range(int(degree) + 1):
-        block = [e for e in itertools.product(range(d + 1), repeat=int(n)) if sum(e) == d]
-        block.sort(reverse=True)
-        out.extend(block)
-    return out
+    from .polynomial import monomials as graded
+    return graded(int(n), int(degree))
 
 
 def design_matrix(points: np.ndarray, monos: Sequence[tuple[int, ...]]) -> np.ndarray:

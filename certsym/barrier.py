@@ -30,12 +30,10 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 import cvxpy as cp
-import flint
 import numpy as np
 
-from . import exact as X
 from . import polynomial as P
-from .errors import CertsymError, NotCertified
+from .errors import NotCertified
 from .sos import FixedPoly, LinPoly, SOSProgram, encode_monomials, solve
 from .system import System
 from .taylor import affine_in_control, taylor_model
@@ -135,7 +133,6 @@ def make_problem(system: System, p, deg_B: int, taylor_degree: int = 5) -> Barri
     models = build_models(system, taylor_degree)
     center, scale = _scaling(system)
     prob = BarrierProblem(system, p, models, center, scale, deg_B)
-    n = system.n
     sub = lambda poly: P.affine_substitution(poly, center, scale)
     prob.F0y = [sub(m.F0) / P.fmpq_of(s) for m, s in zip(models, scale)]
     prob.F1y = [sub(m.F1) / P.fmpq_of(s) for m, s in zip(models, scale)]
@@ -313,7 +310,6 @@ class Search:
         for v in prob.vertices:
             lblock, ll = prog.free(lam_codes)
             lam_blocks.append(lblock)
-            c0, c1 = FixedPoly(np.zeros(0, np.int64), np.zeros(0)), None
             base = LinPoly()
             slope = LinPoly()
             for gi, (gf, f1) in zip(grads, self._G(v, 0.0)):

@@ -11,7 +11,6 @@ A numerical Gram matrix is a hint. It becomes a proof in three steps:
 
 from __future__ import annotations
 
-from fractions import Fraction
 
 import flint
 import numpy as np
@@ -131,12 +130,4 @@ def congruence(M, Q):
 
 
 def matrix_strings(Q) -> list[list[str]]:
-    def text(c):
-        c = flint.fmpq(c)
-        return str(c.p) if c.q == 1 else f"{c.p}/{c.q}"
-    return [[text(v) for v in row] for row in Q]
-
-
-def fraction_str(c) -> str:
-    c = Fraction(c) if not isinstance(c, flint.fmpq) else Fraction(int(c.p), int(c.q))
-    return str(c.numerator) if c.denominator == 1 else f"{c.numerator}/{c.denominator}"
+    return [[P.rational_str(v) for v in row] for row in Q]

@@ -13,7 +13,6 @@ import numpy as np
 import sympy as sp
 
 from . import polynomial as P
-from .errors import CertsymError
 
 TERMS_PER_LINE = 3
 
@@ -227,7 +226,6 @@ def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle, Circle
     from .simulate import simulate, sample_region
     n = system.n
     Bf = P.to_floats(P.decode(cert["barrier"]["B"], n)) if cert else None

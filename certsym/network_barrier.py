@@ -25,7 +25,7 @@ from scipy.optimize import linprog
 from . import exact as X
 from . import polynomial as P
 from . import weights as Wt
-from .barrier import _scaling, build_models, even_ceil
+from .barrier import _scaling
 from .errors import CertsymError, NotCertified
 from .simulate import dynamics_function, sample_region
 from .system import System
@@ -129,7 +129,6 @@ class NetworkBarrierLP:
 
     def drift(self, Xs):
         """f0 and f1 at the points, in y units (dy/dt = f / s)."""
-        n = self.system.n
         F0 = np.stack([np.broadcast_to(np.asarray(g(list(Xs.T)), float), (len(Xs),)) for g in self.f0], 1)
         F1 = np.stack([np.broadcast_to(np.asarray(g(list(Xs.T)), float), (len(Xs),)) for g in self.f1], 1)
         return F0 / self.s, F1 / self.s
@@ -309,7 +308,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     Returns the certificate dict (barrier with level_set "cover", and weights)."""
     from . import __version__
     from .barrier import make_problem
-    from .pipeline import MARGIN, barrier_section, prove_set_claims
+    from .pipeline import barrier_section, prove_set_claims
     t0 = time.time()
     deadline = t0 + time_budget           # phase 1 of this route; phase 2 has its own budget
     candidates, lp = search(system, bnn, deg_B, log, seed=seed, deadline=t0 + time_budget / 2)

@@ -6,13 +6,12 @@ import time
 from fractions import Fraction
 
 import numpy as np
-import sympy as sp
 
 from . import __version__
 from . import approximation as A
 from . import exact as X
 from . import polynomial as P
-from .barrier import T_MIN, Search, even_ceil, make_problem
+from .barrier import Search, even_ceil, make_problem
 from .controller import BNN
 from .errors import CertsymError, NotCertified
 from .proof import claim_json, prove_sos, to_x

@@ -100,12 +100,18 @@ def inverse_affine_substitution(poly, center, scale):
     return poly.compose(*[(x - fmpq_of(c)) / fmpq_of(s) for c, s, x in zip(center, scale, xs)])
 
 
+def rational_str(c) -> str:
+    """The exact string "p/q" (or "p") of a Fraction, fmpq, int or float (a float is the
+    binary rational it stores)."""
+    if isinstance(c, flint.fmpq):
+        c = Fraction(int(c.p), int(c.q))
+    c = Fraction(c)
+    return str(c.numerator) if c.denominator == 1 else f"{c.numerator}/{c.denominator}"
+
+
 def encode(poly) -> list:
     """JSON terms [[exponents], "p/q"], sorted for stable files."""
-    def text(c):
-        c = flint.fmpq(c)
-        return str(c.p) if c.q == 1 else f"{c.p}/{c.q}"
-    return [[list(map(int, e)), text(c)] for e, c in sorted(poly.to_dict().items())]
+    return [[list(map(int, e)), rational_str(c)] for e, c in sorted(poly.to_dict().items())]
 
 
 def decode(terms, n: int):

@@ -10,16 +10,14 @@ substitution, Gram matrices by the congruence M^T Q M, which preserves PSD.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from fractions import Fraction
 
 import cvxpy as cp
-import flint
 import numpy as np
 
 from . import exact as X
 from . import polynomial as P
 from .errors import CertsymError
-from .sos import FixedPoly, LinPoly, SOSProgram, decode_monomial, encode_monomials, solve
+from .sos import FixedPoly, LinPoly, SOSProgram, encode_monomials, solve
 
 BITS = (20, 28, 36, 48, 64)
 

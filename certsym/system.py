@@ -18,7 +18,9 @@ from pathlib import Path
 
 import sympy as sp
 
+from .controller import file_sha256
 from .errors import CertsymError
+from .polynomial import rational_str
 
 ENCLOSURE_BITS = 40          # irrational bounds are enclosed by k / 2**40
 ALLOWED_FUNCTIONS = {"sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp,
@@ -69,8 +71,7 @@ def enclose(value: sp.Expr, direction: str) -> Fraction:
     return Fraction(int(k), scale)
 
 
-def fraction_str(q: Fraction) -> str:
-    return str(q.numerator) if q.denominator == 1 else f"{q.numerator}/{q.denominator}"
+fraction_str = rational_str        # the certificate's exact number format
 
 
 @dataclass
@@ -204,7 +205,7 @@ class System:
                 "unsafe": [r.exact_table() for r in self.unsafe]}
 
 
-from .controller import file_sha256  # noqa: E402  (one hashing function for both files)
+
 
 
 def _bound_pair(pair, where):

@@ -264,7 +264,6 @@ class Cover:
 def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_000,
                 max_depth: int = 40) -> Cover:
     """Adaptive k-d tree, breadth first; split the widest side (relative to the root)."""
-    n = len(root)
     rlo = np.array([a for a, _ in root], float)
     rhi = np.array([b for _, b in root], float)
     width0 = np.maximum(rhi - rlo, 1e-300)
@@ -332,9 +331,7 @@ def reason_name(code: int, target: str) -> str:
 
 
 def encode_cover(cover: Cover, target: str) -> dict:
-    def q(v: float) -> str:
-        f = Fraction(v)
-        return str(f.numerator) if f.denominator == 1 else f"{f.numerator}/{f.denominator}"
+    q = P.rational_str                  # split points and root bounds are exact floats
     nodes = []
     for node in cover.nodes:
         if node[0] == "s":
@@ -464,9 +461,7 @@ def short_lower(q: Fraction, bits: int = 40) -> Fraction:
     return Fraction(math.floor(q * 2 ** k), 2 ** k) if k > 0 else Fraction(math.floor(q))
 
 
-def _q(v) -> str:
-    f = Fraction(v)
-    return str(f.numerator) if f.denominator == 1 else f"{f.numerator}/{f.denominator}"
+_q = P.rational_str
 
 
 def network_json(bnn) -> dict:
