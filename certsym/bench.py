@@ -68,6 +68,8 @@ def run_one(name: str, out_dir: Path, extra: list[str], log) -> dict:
         "mass": w.get("mass_lower_bound"),
         "leaves": meta.get("phase2", {}).get("cover_leaves"),
         "shaped": meta.get("phase2", {}).get("shaped", False),
+        "boxes": len(w.get("boxes", [])) if w else None,
+        "mass_core": meta.get("phase2", {}).get("mass_core_float"),
         "uniform_r": meta.get("phase2", {}).get("uniform_r_float"),
         "uniform_mass": meta.get("phase2", {}).get("mass_uniform_S_float"),
         "time_phase1_s": meta.get("time_phase1_s"),
@@ -96,8 +98,8 @@ def _g(v, digits=3):
 
 
 def markdown(rows: list[dict]) -> str:
-    head = ("| benchmark | route | deg B | gamma | r (S inside W) | mass of W (proven) | "
-            "uniform S at generation: r / mass | paper r_S | paper P_S | paper P_SWB | "
+    head = ("| benchmark | route | deg B | gamma | S = mu +- r sigma: r / mass | first box "
+            "(S or shaped) | W: boxes / mass (proven) | paper r_S | paper P_S | paper P_SWB | "
             "Lechner r / P | leaves | phase 1 s | phase 2 s | check s |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
@@ -110,10 +112,12 @@ def markdown(rows: list[dict]) -> str:
                          f"{p.get('r_S', '-')} | {p.get('P_S', '-')} | {p.get('P_SWB', '-')} | "
                          f"{lech} | | | | |")
             continue
+        first = r.get("mass_core")
+        first = (f"{_g(first, 6)} (shaped)" if r.get("shaped") else "S") if first is not None else "-"
         lines.append(
-            f"| {r['title']} | {r['route']} | {r['deg_B']} | {_f(r['gamma'])} | {_f(r['r'])} | "
-            f"{_mass(r['mass'])}{' (shaped box)' if r.get('shaped') else ''} | "
-            f"{_g(r.get('uniform_r'))} / {_mass(r.get('uniform_mass'))} | {p.get('r_S', '-')} | {p.get('P_S', '-')} | "
+            f"| {r['title']} | {r['route']} | {r['deg_B']} | {_f(r['gamma'])} | "
+            f"{_g(r.get('uniform_r'))} / {_mass(r.get('uniform_mass'))} | {first} | "
+            f"{r.get('boxes') or 1} / {_mass(r['mass'])} | {p.get('r_S', '-')} | {p.get('P_S', '-')} | "
             f"{p.get('P_SWB', '-')} | {lech} | {r.get('leaves', '-')} | "
             f"{r.get('time_phase1_s', '-')} | {r.get('time_phase2_s', '-')} | "
             f"{r.get('time_check_s', '-')} |")

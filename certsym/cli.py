@@ -89,6 +89,8 @@ def _add_weights(cert, system, bnn, args, out: Path) -> int:
     cert = dict(cert)
     cert["weights"] = section
     cert.setdefault("meta", {})["phase2"] = stats
+    cert = _extend(cert, system, bnn, args)
+    section, stats = cert["weights"], cert["meta"]["phase2"]
     verdict = checker.check_certificate(cert, str(system.source_path))
     if verdict["verdict"] != "ACCEPT":
         raise NotCertified(f"{system.name}: the weight-set certificate fails its own check "
@@ -96,7 +98,7 @@ def _add_weights(cert, system, bnn, args, out: Path) -> int:
     certificate.write(cert, out)
     print(f"{system.name}: box S = mu +- {stats['box_radius_float']:.4g} sigma, mass >= "
           f"{section['mass_lower_bound']} (~{stats['mass_float']:.4g}), "
-          f"{stats['cover_leaves']} cover leaves, checked ACCEPT, "
+          f"{stats['boxes']} box(es), {stats['cover_leaves']} cover leaves, checked ACCEPT, "
           f"{stats['time_phase2_s']:.1f} s -> {out}")
     return 0
 
@@ -158,6 +160,7 @@ def cmd_generate(args) -> int:
                             "exist for this network")
         raise NotCertified("; ".join(failures))
     cert = max(results, key=lambda c: eval_fraction(c["weights"]["mass_lower_bound"]))
+    cert = _extend(cert, system, bnn, args)
     cert["meta"]["system_file"] = str(Path(args.system))
     if failures:
         cert["meta"]["routes_failed"] = failures
@@ -170,10 +173,27 @@ def cmd_generate(args) -> int:
     box = w["boxes"][0]
     r = box.get("radius", box.get("inner_radius"))
     shape = "box S = mu +-" if "radius" in box else "shaped box containing S = mu +-"
+    more = f" and {len(w['boxes']) - 1} more boxes" if len(w["boxes"]) > 1 else ""
     print(f"{system.name}: route {cert['meta'].get('route', 'sos')}, {shape} "
-          f"{float(eval_fraction(r)):.4g} sigma, mass >= "
+          f"{float(eval_fraction(r)):.4g} sigma{more}, mass >= "
           f"{float(eval_fraction(w['mass_lower_bound'])):.10g}, checked ACCEPT -> {out}")
     return 0
+
+
+def _extend(cert, system, bnn, args):
+    """Add the union (or sampled) boxes of --weight-set to the certificate's first box."""
+    from fractions import Fraction
+    from .weights import extend_weights
+    if args.weight_set == "box":
+        return cert
+    section, stats = extend_weights(cert, cert["weights"], cert["meta"].get("phase2", {}), system,
+                                    bnn, args.weight_set, log=_log, max_boxes=args.max_boxes,
+                                    budget=args.union_time, delta=Fraction(args.delta),
+                                    samples=args.samples, seed=args.seed)
+    cert = dict(cert)
+    cert["weights"] = section
+    cert["meta"] = {**cert["meta"], "phase2": stats}
+    return cert
 
 
 def _network_route(system, bnn, args) -> dict:
@@ -256,6 +276,14 @@ def _weights_options(w) -> None:
     w.add_argument("--target", default="state-wise", choices=["state-wise", "tube"])
     w.add_argument("--max-boxes", type=int, default=200_000,
                    help="cover size limit per radius tried")
+    w.add_argument("--weight-set", default="union", choices=["box", "union", "sampled"],
+                   help="box: S (or the shaped box) alone; union (default): more disjoint boxes "
+                        "by branch and bound in weight space; sampled: the paper's Algorithm 1 "
+                        "(boxes w' +- delta*sigma at posterior samples, disjoint ones kept)")
+    w.add_argument("--union-time", type=float, default=120.0,
+                   help="seconds for the union or sampled boxes (default 120)")
+    w.add_argument("--delta", default="1/2", help="half-width of the sampled boxes, in sigmas")
+    w.add_argument("--samples", type=int, default=200, help="posterior samples (sampled)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -155,8 +155,7 @@ def latex_appendix(cert: dict, cert_path: str = "CERT.json", fragment: bool = Fa
     w = cert.get("weights")
     if w:
         box = w["boxes"][0]
-        nodes = box["cover"]["nodes"]
-        leaves = [n_[1] for n_ in nodes if n_[0] == "l"]
+        leaves = [n_[1] for b in w["boxes"] for n_ in b["cover"]["nodes"] if n_[0] == "l"]
         counts = {r: leaves.count(r) for r in sorted(set(leaves))}
         out.append("\\subsection*{Safe weight set}\n")
         out.append(f"Target: {w['target']}. {len(w['bayes_index'])} Bayesian weights; "
@@ -170,10 +169,13 @@ def latex_appendix(cert: dict, cert_path: str = "CERT.json", fragment: bool = Fa
             out.append("The box is shaped per weight (radii from output sensitivities on $B = 0$) "
                        f"and contains $S = \\mu \\pm r\\sigma$ with $r = {tex_rational(r)}$ "
                        f"($\\approx {float(r):.4g}$). ")
+        if len(w["boxes"]) > 1:
+            out.append(f"The other {len(w['boxes']) - 1} boxes are disjoint from it and from "
+                       "each other (branch and bound in weight space); $W$ is their union. ")
         m = Fraction(w["mass_lower_bound"])
         out.append(f"Proven lower bound of its Gaussian mass: $P(W) \\ge {tex_rational(m)}$ "
                    f"($\\approx {float(m):.6g}$). ")
-        out.append(f"The state cover has {len(leaves)} leaves (" + ", ".join(
+        out.append(f"The state covers have {len(leaves)} leaves in all (" + ", ".join(
             f"{_escape(k)}: {v}" for k, v in counts.items()) + ").\n\n")
     out.append(_results_table(cert))
     system_file = _relative(cert.get("meta", {}).get("system_file")

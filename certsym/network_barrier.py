@@ -302,7 +302,7 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
 
 def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: int = 0,
             log=print, max_boxes: int = 200_000, cegis_rounds: int = 4, t_min: float = 1e-4,
-            time_budget: float = 180.0):
+            time_budget: float = 180.0, improve_budget: float = 240.0, improve_rounds: int = 6):
     """The whole network route: LP hint, exact Theta/X_u claims, rigorous cover.
 
     Returns the certificate dict (barrier with level_set "cover", and weights)."""
@@ -362,15 +362,66 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         if cert is None:
             continue
         cert["meta"]["time_phase1_s"] = round(time.time() - t0, 2)
+        feedback = {}
         try:
             section, stats = Wt.certify_weights(cert, system, bnn, "state-wise", log=log,
-                                                max_boxes=max_boxes)
+                                                max_boxes=max_boxes, feedback=feedback)
         except NotCertified as exc:
             failures.append(f"r = {r_lp:.3f}: {exc}")
             log(f"  LP candidate r = {r_lp:.3f}: cover failed ({exc})")
             continue
         cert["weights"] = section
         cert["meta"]["phase2"] = stats
-        return cert
+        return _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, log,
+                            max_boxes, rng, t_min, time.time() + improve_budget, improve_rounds)
     raise NotCertified(f"{system.name}: network route failed for every LP candidate "
                        f"(deg B = {deg_B}): {failures[0] if failures else 'no candidate'}")
+
+
+def _mass(cert) -> Fraction:
+    return Fraction(cert["weights"]["mass_lower_bound"])
+
+
+def _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, log, max_boxes,
+                 rng, t_min, deadline, rounds):
+    """Counterexample-guided growth of the verified radius: the cover's open leaves at the
+    smallest radius that failed are states where B's condition fails for the network (or
+    is not yet proved); they join the LP's samples and B is re-fitted (trust region) at the
+    LP's radius, or halfway down to the verified one. Keeps the certificate of largest mass."""
+    best = cert
+    for k in range(rounds):
+        boxes = feedback.get("open_boxes")
+        r_ok = cert["meta"]["phase2"]["uniform_r_float"]
+        if boxes is None or time.time() > deadline:
+            break
+        centers = boxes.mean(axis=2)
+        pick = rng.choice(len(centers), size=min(len(centers), 2000), replace=False)
+        lp.samples.lie = np.vstack([lp.samples.lie, centers[pick]])
+        # aim at the LP's radius, or beyond the verified one when that has reached it
+        r_lp = max(r_lp, 1.25 * r_ok + 0.1)
+        target, B_new, t = r_lp, None, -np.inf
+        for _ in range(4):
+            B_new, t = lp.refine(target, B_num)
+            if t > t_min:
+                break
+            target = (target + r_ok) / 2
+        log(f"  radius round {k + 1}: {len(centers)} open leaves at r = "
+            f"{float(feedback['r_fail']):.3f}; B refitted at r = {target:.3f} (margin {t:.3g})")
+        if t <= t_min:
+            break
+        try:
+            cand = make_cert(B_new, target, lam)
+            cand["meta"]["time_phase1_s"] = cert["meta"]["time_phase1_s"]
+            feedback = {}
+            section, stats = Wt.certify_weights(cand, system, bnn, "state-wise", log=log,
+                                                max_boxes=max_boxes, feedback=feedback)
+        except CertsymError as exc:
+            log(f"  radius round {k + 1}: not certified ({exc})")
+            break
+        cand["weights"] = section
+        cand["meta"]["phase2"] = stats
+        cand["meta"]["radius_rounds"] = k + 1
+        B_num, cert = B_new, cand
+        if _mass(cand) > _mass(best):
+            best = cand
+    return best

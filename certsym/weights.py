@@ -373,9 +373,11 @@ def cover_root(system) -> list[tuple[float, float]]:
 
 
 def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
-                max_boxes: int = 200_000, deadline: float | None = None):
+                max_boxes: int = 200_000, deadline: float | None = None, feedback=None):
     """Largest r (bisection) for which the box mu +- r sigma verifies; returns (r, cover).
-    Past the deadline (time.time() value) the bisection stops with the best r so far."""
+    Past the deadline (time.time() value) the bisection stops with the best r so far.
+    `feedback` (a dict), if given, receives the open leaves of the smallest radius that
+    failed ("r_fail", "open_boxes"): counterexamples for a better barrier."""
     best = None
     t0 = time.time()
     W = weight_box(bnn, Fraction(0))
@@ -400,6 +402,8 @@ def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
             lo = mid
         else:
             hi = mid
+            if feedback is not None:
+                feedback.update(r_fail=r, open_boxes=cover.open_boxes)
     return best
 
 
@@ -429,13 +433,16 @@ def shape_box(tests, bnn, root, r_S: Fraction, points, log, max_boxes, deadline,
     pos = g[g > 0]
     if pos.size == 0:
         return None
-    lo_k, hi_k = np.log(pos.min()), np.log(pos.max()) + 30
+    # a weight that is insensitive at the mean (a dead unit) may not stay so over a wide box:
+    # it counts as sensitive as the least sensitive tenth of the others
+    g = np.maximum(g, np.quantile(pos, 0.1))
+    lo_k, hi_k = np.log(g.min()), np.log(g.max()) + 30
     best = None
     for _ in range(steps):
         if time.time() > deadline:
             break
         mid = (lo_k + hi_k) / 2
-        radii = shaped_radii(g, float(np.exp(mid)), 0.0)
+        radii = shaped_radii(g, float(np.exp(mid)), float(r_S))   # contains S
         rq = [Fraction(int(float(v) * 1024), 1024) for v in radii]
         lo_v = [m - r * s for m, r, s in zip(mu, rq, sd)]
         hi_v = [m + r * s for m, r, s in zip(mu, rq, sd)]
@@ -472,19 +479,22 @@ def network_json(bnn) -> dict:
 
 def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=print,
                     max_boxes: int = 200_000, r_max: float = 8.0,
-                    time_budget: float = 180.0, shape: bool = True) -> dict:
-    """Phase 2 on a phase-1 certificate: the largest verified box S = mu +- r sigma."""
+                    time_budget: float = 180.0, shape: bool = True, feedback=None,
+                    weight_set: str = "box", **set_options) -> dict:
+    """Phase 2 on a phase-1 certificate: the largest verified box S = mu +- r sigma, the
+    shaped box around it when that has more mass, and with weight_set "union" or "sampled"
+    more disjoint boxes (extend_weights). Returns (section, stats)."""
+    if weight_set not in WEIGHT_SETS:
+        raise CertsymError(f"unknown weight set {weight_set!r} ({', '.join(WEIGHT_SETS)})")
     if target not in ("state-wise", "tube"):
         raise CertsymError(f"unknown target {target!r} (state-wise or tube)")
     if bnn.n_bayes == 0:
         raise CertsymError(f"{system.name}: the network has no Bayesian weights")
     t0 = time.time()
-    lie_ineqs, _ = system.lie_region()
-    tests = LeafTests(cert["barrier"], system.n,
-                      [P.from_sympy(g, system.xs) for g in lie_ineqs], target)
+    tests = _tests(cert, system, target)
     root = cover_root(system)
     r, cover = find_radius(tests, bnn, root, log, r_max=r_max, max_boxes=max_boxes,
-                           deadline=t0 + time_budget)
+                           deadline=t0 + time_budget, feedback=feedback)
     W = weight_box(bnn, r)
     mass = radius_mass_lower(r, bnn.n_bayes)
     box = {"radius": _q(r)}
@@ -500,18 +510,85 @@ def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=pri
         "target": target,
         "network": network_json(bnn),
         "bayes_index": [[p, i] for p, i in bnn.bayes_index],
-        "boxes": [{**box, "lo": [_q(v) for v in W.exact_lo],
-                   "hi": [_q(v) for v in W.exact_hi], "cover": encode_cover(cover, target)}],
+        "boxes": [{**box, "lo": [_q(v) for v in W.exact_lo], "hi": [_q(v) for v in W.exact_hi],
+                   "cover": encode_cover(cover, target)}],
         "mass_lower_bound": _q(claimed),
     }
-    counts = {}
-    for node in section["boxes"][0]["cover"]["nodes"]:
-        if node[0] == "l":
-            counts[node[1]] = counts.get(node[1], 0) + 1
     stats = {"target": target, "mass_float": float(claimed),
              "box_radius_float": float(Fraction(box.get("radius", box.get("inner_radius")))),
              "shaped": "inner_radius" in box, "uniform_r_float": float(r),
              "mass_uniform_S_float": float(short_lower(radius_mass_lower(r, bnn.n_bayes))),
-             "cover_leaves": cover.leaves, "leaf_reasons": counts,
-             "time_phase2_s": round(time.time() - t0, 2)}
+             "weight_set": "box", "boxes": 1, "mass_core_float": float(claimed),
+             **_leaf_stats(section), "time_phase2_s": round(time.time() - t0, 2)}
+    if weight_set != "box":
+        section, stats = extend_weights(cert, section, stats, system, bnn, weight_set, log=log,
+                                        max_boxes=max_boxes, core_cover=cover, **set_options)
+    return section, stats
+
+
+WEIGHT_SETS = ("box", "union", "sampled")
+
+
+def _tests(cert, system, target):
+    lie_ineqs, _ = system.lie_region()
+    return LeafTests(cert["barrier"], system.n, [P.from_sympy(g, system.xs) for g in lie_ineqs],
+                     target)
+
+
+def _leaf_stats(section) -> dict:
+    counts = {}
+    for b in section["boxes"]:
+        for node in b["cover"]["nodes"]:
+            if node[0] == "l":
+                counts[node[1]] = counts.get(node[1], 0) + 1
+    return {"cover_leaves": sum(counts.values()), "leaf_reasons": counts}
+
+
+def extend_weights(cert, section, stats, system, bnn, weight_set: str = "union", log=print,
+                   max_boxes: int = 200_000, core_cover: Cover | None = None,
+                   budget: float = 120.0, delta: Fraction = Fraction(1, 2), samples: int = 200,
+                   seed: int = 0, leaf_budget: int = 250_000):
+    """More disjoint verified boxes beside the section's first box (the core): "union" by
+    branch and bound in weight space, "sampled" by the paper's Algorithm 1 (weight_sets).
+    The mass claim becomes the sum of the boxes' lower bounds."""
+    from . import weight_sets as WS
+    t0 = time.time()
+    target = section["target"]
+    tests = _tests(cert, system, target)
+    root = cover_root(system)
+    first = section["boxes"][0]
+    lo = [Fraction(v) for v in first["lo"]]
+    hi = [Fraction(v) for v in first["hi"]]
+    if core_cover is None:
+        core_cover = build_cover(tests, bnn, weight_box(bnn, lo_vec=lo, hi_vec=hi), root, max_boxes)
+        if not core_cover.complete:
+            raise NotCertified("the first weight box no longer verifies")
+    if core_cover.level_points is None or not len(core_cover.level_points):
+        log("  no leaf needs the network: nothing to gain from more boxes")
+        return section, stats
+    deadline = t0 + budget
+    if weight_set == "union":
+        g = sensitivities(bnn, core_cover.level_points)
+        extra = WS.grow_union(tests, bnn, root, (lo, hi, core_cover), g, log, max_boxes,
+                              deadline, leaf_budget=leaf_budget)
+    elif weight_set == "sampled":
+        extra = WS.sampled_boxes(tests, bnn, root, delta, samples, np.random.default_rng(seed),
+                                 log, max_boxes, deadline, leaf_budget=leaf_budget,
+                                 avoid=[(lo, hi, None)])
+    else:
+        raise CertsymError(f"unknown weight set {weight_set!r} (union or sampled)")
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    mass = box_mass_lower(lo, hi, mu, sd)
+    for lo_v, hi_v, _ in extra:
+        mass += box_mass_lower(lo_v, hi_v, mu, sd)
+    claimed = short_lower(mass)
+    section = dict(section)
+    section["boxes"] = [first] + [{"lo": [_q(v) for v in lo_v], "hi": [_q(v) for v in hi_v],
+                                   "cover": encode_cover(c, target)} for lo_v, hi_v, c in extra]
+    if claimed > Fraction(section["mass_lower_bound"]):
+        section["mass_lower_bound"] = _q(claimed)
+    stats = {**stats, "weight_set": weight_set, "boxes": len(section["boxes"]),
+             "mass_float": float(Fraction(section["mass_lower_bound"])), **_leaf_stats(section),
+             "time_phase2_s": round(stats.get("time_phase2_s", 0) + time.time() - t0, 2),
+             "time_union_s": round(time.time() - t0, 2)}
     return section, stats

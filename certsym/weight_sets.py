@@ -1,0 +1,158 @@
+"""Safe weight sets made of several boxes: a branch-and-bound union, and the paper's sampling.
+
+Both return disjoint weight boxes, each verified by its own rigorous cover (weights.build_cover);
+the mass of the union is the sum of the boxes' masses (weights.box_mass_lower, arb). Float
+computations here (sensitivities, mass estimates for ordering) only steer the search.
+
+Branch and bound (`grow_union`): around a verified core box C (S or the shaped box) take an
+outer box O = mu +- rho_k sigma_k with rho_k > the core's radius in weight k. O minus C is the
+disjoint union of 2K slabs: for weight number k (in an order) and a side, the slab has weights
+before k inside C, weight k in the shell between C and O on that side, and weights after k
+anywhere in O. Each slab is tested; one that fails is halved along the weight with the
+largest sensitivity times width, and so on, largest estimated mass first, within a time,
+box and leaf budget. The verified pieces join C.
+
+The paper's Algorithm 1 (`sampled_boxes`): boxes w' +- Delta sigma around weights w' drawn
+from the posterior, kept when they verify. The paper then combined the kept boxes per
+coordinate, which is not sound (a product of unions is larger than the union of products);
+here only boxes disjoint from those already kept are added, and the mass is their sum.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from fractions import Fraction
+
+import numpy as np
+
+from . import weights as Wt
+
+
+def _log_mass_estimate(lo, hi, mu, sd) -> float:
+    """log of the Gaussian mass of a box, in floats (ordering only)."""
+    total = 0.0
+    for a, b, m, s in zip(lo, hi, mu, sd):
+        za, zb = float((a - m) / s) / math.sqrt(2), float((b - m) / s) / math.sqrt(2)
+        if za >= 0:
+            p = (math.erfc(za) - math.erfc(zb)) / 2
+        elif zb <= 0:
+            p = (math.erfc(-zb) - math.erfc(-za)) / 2
+        else:
+            p = (math.erf(zb) - math.erf(za)) / 2
+        if p <= 0:
+            return -math.inf
+        total += math.log(p)
+    return total
+
+
+def _verify(tests, bnn, root, lo, hi, max_boxes):
+    cover = Wt.build_cover(tests, bnn, Wt.weight_box(bnn, lo_vec=lo, hi_vec=hi), root, max_boxes)
+    return cover if cover.complete else None
+
+
+def slabs(core_lo, core_hi, out_lo, out_hi, order) -> list[tuple[list, list]]:
+    """The disjoint slabs whose union with the core C is the outer box O (C inside O)."""
+    pieces = []
+    lo, hi = list(out_lo), list(out_hi)
+    for k in order:
+        if out_lo[k] < core_lo[k]:
+            a, b = list(lo), list(hi)
+            a[k], b[k] = out_lo[k], core_lo[k]
+            pieces.append((a, b))
+        if core_hi[k] < out_hi[k]:
+            a, b = list(lo), list(hi)
+            a[k], b[k] = core_hi[k], out_hi[k]
+            pieces.append((a, b))
+        lo[k], hi[k] = core_lo[k], core_hi[k]      # later slabs keep weight k inside C
+    return pieces
+
+
+def outer_radii(core_lo, core_hi, mu, sd, grow: float, cap: float = 8.0) -> list[Fraction]:
+    """rho_k = grow * (core radius in weight k) + 1/4, at most cap, on a 1/1024 grid."""
+    out = []
+    for a, b, m, s in zip(core_lo, core_hi, mu, sd):
+        r = float(min(m - a, b - m) / s)
+        out.append(Fraction(math.floor(min(cap, max(r, grow * r + 0.25)) * 1024), 1024))
+    return out
+
+
+def grow_union(tests, bnn, root, core, sens, log, max_boxes: int, deadline: float,
+               grow: float = 1.1, max_pieces: int = 48, leaf_budget: int = 250_000,
+               max_depth: int = 6):
+    """Verified disjoint boxes outside the core (core = (lo, hi, cover)); see the module text.
+    Returns [(lo, hi, cover)] (the core not included)."""
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    core_lo, core_hi, core_cover = core
+    rho = outer_radii(core_lo, core_hi, mu, sd, grow)
+    out_lo = [min(m - r * s, a) for m, r, s, a in zip(mu, rho, sd, core_lo)]
+    out_hi = [max(m + r * s, b) for m, r, s, b in zip(mu, rho, sd, core_hi)]
+    order = list(np.argsort(-np.asarray(sens)))   # the most sensitive weight first
+    heap, tick = [], 0
+    for lo, hi in slabs(core_lo, core_hi, out_lo, out_hi, order):
+        heapq.heappush(heap, (-_log_mass_estimate(lo, hi, mu, sd), tick, 0, lo, hi))
+        tick += 1
+    kept, leaves, tested = [], core_cover.leaves, 0
+    # a piece whose cover needs far more leaves than the core's is abandoned early
+    max_boxes = min(max_boxes, 4 * core_cover.leaves + 2000)
+    from tqdm import tqdm
+    bar = tqdm(total=max_pieces, desc="weight-space branch and bound", unit="box",
+               leave=False, disable=None)
+    while heap and len(kept) < max_pieces and time.time() < deadline:
+        neg, _, depth, lo, hi = heapq.heappop(heap)
+        if neg == math.inf:
+            continue
+        tested += 1
+        cover = _verify(tests, bnn, root, lo, hi, max_boxes)
+        if cover is not None and leaves + cover.leaves <= leaf_budget:
+            kept.append((lo, hi, cover))
+            leaves += cover.leaves
+            bar.update(1)
+            continue
+        if cover is not None or depth >= max_depth:
+            continue
+        widths = [float((b - a) / s) * g for a, b, s, g in zip(lo, hi, sd, sens)]
+        j = int(np.argmax(widths))
+        if widths[j] <= 0:
+            continue
+        mid = (lo[j] + hi[j]) / 2
+        for a_, b_ in ((lo[j], mid), (mid, hi[j])):
+            l2, h2 = list(lo), list(hi)
+            l2[j], h2[j] = a_, b_
+            heapq.heappush(heap, (-_log_mass_estimate(l2, h2, mu, sd), tick, depth + 1, l2, h2))
+            tick += 1
+    bar.close()
+    log(f"  branch and bound: {len(kept)} of {tested} weight boxes verified "
+        f"({leaves} cover leaves in all)")
+    return kept
+
+
+def _disjoint(lo, hi, boxes) -> bool:
+    return all(any(hi[k] <= b_lo[k] or b_hi[k] <= lo[k] for k in range(len(lo)))
+               for b_lo, b_hi, _ in boxes)
+
+
+def sampled_boxes(tests, bnn, root, delta: Fraction, count: int, rng, log, max_boxes: int,
+                  deadline: float, leaf_budget: int = 250_000, max_pieces: int = 48,
+                  avoid=()):
+    """The paper's Algorithm 1, made sound: boxes w' +- delta*sigma at posterior samples w',
+    kept when verified and disjoint from the boxes kept before. Returns [(lo, hi, cover)]."""
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    kept, leaves = [], 0
+    avoid = list(avoid)
+    for _ in range(count):
+        if time.time() > deadline or len(kept) >= max_pieces:
+            break
+        z = rng.standard_normal(len(mu))
+        centre = [m + Fraction(round(float(v) * 1024), 1024) * s for m, v, s in zip(mu, z, sd)]
+        lo = [c - delta * s for c, s in zip(centre, sd)]
+        hi = [c + delta * s for c, s in zip(centre, sd)]
+        if not _disjoint(lo, hi, kept + avoid):
+            continue
+        cover = _verify(tests, bnn, root, lo, hi, max_boxes)
+        if cover is not None and leaves + cover.leaves <= leaf_budget:
+            kept.append((lo, hi, cover))
+            leaves += cover.leaves
+    log(f"  sampled boxes (Algorithm 1, delta = {float(delta):g}): {len(kept)} of {count} kept")
+    return kept

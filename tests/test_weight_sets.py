@@ -1,0 +1,128 @@
+"""Weight sets of several boxes: the slab decomposition, branch and bound, Algorithm 1."""
+
+import copy
+import itertools
+import random
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from certsym import checker
+from certsym import weight_sets as WS
+from certsym import weights as Wt
+from certsym.controller import BNN
+from certsym.pipeline import certify_barrier
+from certsym.simulate import region_membership, sample_region, simulate
+from certsym.system import load_system
+
+TOML = Path(__file__).resolve().parents[1] / "examples" / "benchmarks" / "unstable_lds.toml"
+quiet = lambda *a, **k: None  # noqa: E731
+
+
+def _volume(lo, hi):
+    v = Fraction(1)
+    for a, b in zip(lo, hi):
+        v *= b - a
+    return v
+
+
+def _interiors_meet(a, b):
+    return all(a[1][k] > b[0][k] and b[1][k] > a[0][k] for k in range(len(a[0])))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_slabs_partition_the_outer_box_exactly(seed):
+    rng = random.Random(seed)
+    K = rng.randint(1, 5)
+    core_lo = [Fraction(rng.randint(-9, 0), 4) for _ in range(K)]
+    core_hi = [a + Fraction(rng.randint(0, 9), 4) for a in core_lo]
+    out_lo = [a - Fraction(rng.randint(0, 3), 3) for a in core_lo]
+    out_hi = [b + Fraction(rng.randint(0, 3), 3) for b in core_hi]
+    order = list(range(K))
+    rng.shuffle(order)
+    pieces = WS.slabs(core_lo, core_hi, out_lo, out_hi, order)
+    everything = [(core_lo, core_hi)] + pieces
+    for lo, hi in pieces:                      # inside O, nonempty
+        assert all(out_lo[k] <= lo[k] < hi[k] <= out_hi[k] for k in range(K))
+    for a, b in itertools.combinations(everything, 2):
+        assert not _interiors_meet(a, b)
+    # disjoint and inside O with the same volume: the union is O (up to a null set)
+    assert sum(_volume(*b) for b in everything) == _volume(out_lo, out_hi)
+
+
+@pytest.fixture(scope="module")
+def union():
+    s = load_system(str(TOML))
+    bnn = BNN.load(s.weights_path, s.n)
+    cert = certify_barrier(s, bnn, deg_p=2, deg_B=2, log=quiet)
+    section, stats = Wt.certify_weights(cert, s, bnn, log=quiet, shape=False)
+    section, stats = Wt.extend_weights(cert, section, stats, s, bnn, "union", log=quiet,
+                                       budget=25.0, leaf_budget=60_000)
+    cert["weights"] = section
+    return s, bnn, cert, stats
+
+
+def test_union_adds_verified_disjoint_boxes_and_mass(union):
+    s, bnn, cert, stats = union
+    boxes = cert["weights"]["boxes"]
+    assert len(boxes) >= 2 and "radius" in boxes[0]
+    r = checker.check_certificate(cert, str(TOML))
+    assert r["verdict"] == "ACCEPT", r["reasons"][:3]
+    core = Wt.radius_mass_lower(Fraction(boxes[0]["radius"]), bnn.n_bayes)
+    assert Fraction(cert["weights"]["mass_lower_bound"]) > core
+    assert Fraction(r["mass_recomputed"]) >= Fraction(cert["weights"]["mass_lower_bound"])
+    assert r["box_radius"] == boxes[0]["radius"]
+
+
+@pytest.mark.parametrize("tamper", ["overlap", "claim", "leaf", "widen"])
+def test_union_tampering_rejected(union, tamper):
+    s, bnn, cert, stats = union
+    bad = copy.deepcopy(cert)
+    w = bad["weights"]
+    if tamper == "overlap":        # a second box moved onto the core
+        w["boxes"][1]["lo"], w["boxes"][1]["hi"] = list(w["boxes"][0]["lo"]), list(w["boxes"][0]["hi"])
+    elif tamper == "claim":        # the mass of the union, plus the core counted twice
+        w["mass_lower_bound"] = str(Fraction(checker.check_certificate(cert)["mass_recomputed"])
+                                    + Fraction(1, 10**6))
+    elif tamper == "leaf":         # a leaf of the second box's cover removed
+        nodes = w["boxes"][1]["cover"]["nodes"]
+        del nodes[[k for k, n in enumerate(nodes) if n[0] == "l"][0]]
+    else:                          # a second box widened far in one weight
+        k = 0
+        w["boxes"][1]["hi"][k] = str(Fraction(w["boxes"][1]["hi"][k]) + 40)
+    assert checker.check_certificate(bad)["verdict"] == "REJECT"
+
+
+def test_switching_among_union_boxes_never_reaches_unsafe(union):
+    """Weights w(t) that jump between the boxes of W (u from the network itself)."""
+    s, bnn, cert, stats = union
+    boxes = [(np.array([float(Fraction(v)) for v in b["lo"]]),
+              np.array([float(Fraction(v)) for v in b["hi"]])) for b in cert["weights"]["boxes"]]
+    unsafe = [region_membership(r, s.xs, tol=0) for r in s.unsafe]
+    rng = np.random.default_rng(3)
+    starts = np.vstack([sample_region(s.initial, rng, 6),
+                        [[a, b] for a in (-0.4, 0.4) for b in (-0.4, 0.4)]])
+    for x0 in starts:
+        picks = [boxes[rng.integers(len(boxes))] for _ in range(25)]
+        params = [bnn.params_from_vector(rng.uniform(lo, hi)) for lo, hi in picks]
+        control = lambda t, x: bnn.forward(x[None], params[min(int(t / 0.5), 24)])[0]  # noqa: E731
+        _, X = simulate(s, control, x0, 12.0)
+        assert not any(m(X).any() for m in unsafe)
+
+
+def test_sampled_boxes_algorithm1_are_disjoint_and_verified(union):
+    s, bnn, cert, stats = union
+    tests = Wt._tests(cert, s, "state-wise")
+    root = Wt.cover_root(s)
+    core = cert["weights"]["boxes"][0]
+    avoid = [([Fraction(v) for v in core["lo"]], [Fraction(v) for v in core["hi"]], None)]
+    import time
+    kept = WS.sampled_boxes(tests, bnn, root, Fraction(1, 2), 30, np.random.default_rng(0), quiet,
+                            100_000, time.time() + 20, avoid=avoid)
+    assert kept, "no sampled box verified"
+    for a, b in itertools.combinations([(lo, hi) for lo, hi, _ in kept] + [a[:2] for a in avoid], 2):
+        assert not _interiors_meet(a, b)
+    for lo, hi, cover in kept:
+        assert cover.complete
