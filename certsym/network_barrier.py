@@ -329,7 +329,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
                          "deg_B": deg_B, "lp_radius": r_lp, "lp_lambda": lam,
                          "taylor_degree": taylor_degree}}
 
-    for r_lp, lam, B_num in candidates[:3]:
+    for r_lp, lam, B_num in _spread(candidates):
         cert = None
         for round_ in range(cegis_rounds + 1):
             if time.time() > deadline:
@@ -339,10 +339,13 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
             try:
                 cert = make_cert(B_num, r_lp, lam)
             except CertsymError as exc:
-                failures.append(f"r = {r_lp:.3f}: {exc}")
                 log(f"  LP candidate r = {r_lp:.3f}: set claims not proved ({exc})")
                 cert = None
-                break
+                B_num = _densify_sets(lp, B_num, r_lp, lam, rng, log) if round_ < 2 else None
+                if B_num is None:
+                    failures.append(f"r = {r_lp:.3f}: {exc}")
+                    break
+                continue
             tests = Wt.LeafTests(cert["barrier"], n, lie_ineqs, "state-wise")
             cover = Wt.build_cover(tests, bnn, Wt.weight_box(bnn, Fraction(0)), root,
                                    max_boxes=max_boxes)
@@ -425,3 +428,35 @@ def _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, l
         if _mass(cand) > _mass(best):
             best = cand
     return best
+
+
+def _densify_sets(lp, B_num, r, lam, rng, log, k: int = 100_000, keep: int = 1000):
+    """A set claim failed: the worst of many fresh samples of Theta and X_u (where B is
+    smallest on Theta, largest on X_u) join the LP's samples and B is solved again."""
+    from .simulate import sample_region
+    b = np.array([B_num.get(e, 0.0) for e in lp.basis])
+    system = lp.system
+    theta = sample_region(system.initial, rng, k)
+    v = lp.features(theta)[0] @ b
+    lp.samples.theta = np.vstack([lp.samples.theta, theta[np.argsort(v)[:keep]]])
+    unsafe = np.vstack([sample_region(reg, rng, k) for reg in system.unsafe
+                        if reg.kind in ("box", "ball")] or [np.zeros((0, system.n))])
+    if len(unsafe):
+        v = lp.features(unsafe)[0] @ b
+        lp.samples.unsafe = np.vstack([lp.samples.unsafe, unsafe[np.argsort(-v)[:keep]]])
+    B_new, t = lp.solve(r, lam) if lam is not None else lp.refine(r, B_num)
+    log(f"  denser Theta/X_u samples: B re-solved at r = {r:.3f} (margin {t:.3g})")
+    return B_new if B_new is not None and t > 0 else None
+
+
+def _spread(candidates):
+    """The largest LP radius, then ones near 3/4 and 1/2 of it (a slightly smaller radius
+    often leaves a wider margin on Theta and X_u for the exact claims)."""
+    if not candidates:
+        return []
+    out = [candidates[0]]
+    for frac in (0.75, 0.5):
+        pick = next((c for c in candidates if c[0] <= frac * candidates[0][0] and c not in out), None)
+        if pick is not None:
+            out.append(pick)
+    return out

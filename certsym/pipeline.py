@@ -146,15 +146,41 @@ def prove_set_claims(prob, B_y, log) -> list[dict]:
         except CertsymError:
             return prove_sos(target, ineqs, eqs, D_set + 2, n, what)
 
+    def prove_x(target, ineqs, eqs, what, frame):
+        """In the problem's scaled coordinates, or else in a frame fitted to the set itself
+        (a small unsafe ball far from the centre is ill-conditioned in the global one)."""
+        try:
+            return to_x(prove(target, ineqs, eqs, what), prob.center, prob.scale, n)
+        except CertsymError:
+            if frame is None:
+                raise
+        c, s = frame
+        move = lambda g: P.affine_substitution(                               # noqa: E731
+            P.inverse_affine_substitution(g, prob.center, prob.scale), c, s)
+        log(f"  {what}: retried in a frame fitted to the set")
+        return to_x(prove(move(target), [move(g) for g in ineqs], [move(h) for h in eqs], what),
+                    c, s, n)
+
     claims = []
-    sos = prove(B_y - eps, *prob.theta, "initial-set claim")
-    claims.append({"kind": "initial", "margin": fraction_str(MARGIN),
-                   **claim_json(to_x(sos, prob.center, prob.scale, n))})
+    sos = prove_x(B_y - eps, *prob.theta, "initial-set claim", _frame(prob.system.initial))
+    claims.append({"kind": "initial", "margin": fraction_str(MARGIN), **claim_json(sos)})
+    frames = [_frame(region) for region in prob.system.unsafe
+              for _ in region.pieces(prob.system.xs)]
     for i, (ineqs, eqs) in enumerate(prob.pieces):
-        sos = prove(-B_y - eps, ineqs, eqs, f"unsafe-piece {i} claim")
+        sos = prove_x(-B_y - eps, ineqs, eqs, f"unsafe-piece {i} claim", frames[i])
         claims.append({"kind": "unsafe", "piece": i, "margin": fraction_str(MARGIN),
-                       **claim_json(to_x(sos, prob.center, prob.scale, n))})
+                       **claim_json(sos)})
     return claims
+
+
+def _frame(region):
+    """Centre and half-widths (simple dyadics) of a box or ball set, or None."""
+    box = region.bounding_box()
+    if box is None:
+        return None
+    c = [Fraction(round((a + b) / 2 * 64), 64) for a, b in box]
+    s = [Fraction(max(1, round((b - a) / 2 * 64)), 64) for a, b in box]
+    return c, s
 
 
 def _prove_claims(prob, search, B_y, gamma_q, log) -> list[dict]:
