@@ -115,10 +115,30 @@ def cmd_check(args) -> int:
     return checker.main(argv)
 
 
+def _falsify_radius(system, text: str) -> float:
+    if text == "paper":
+        if "r_S" not in system.paper:
+            raise CertsymError(f"{system.name}: the system file has no [paper] r_S")
+        return float(system.paper["r_S"])
+    try:
+        r = float(text)
+    except ValueError:
+        raise CertsymError(f"--radius: expected a number or 'paper', got {text!r}") from None
+    if not (r >= 0 and np.isfinite(r)):
+        raise CertsymError(f"--radius: expected a finite radius >= 0, got {text!r}")
+    return r
+
+
 def cmd_falsify(args) -> int:
     from .simulate import find_unsafe_trajectory
     system, bnn = _load(args.system)
     rng = np.random.default_rng(args.seed)
+    if args.samples is None:
+        args.samples = 200 if args.radius is None else 100
+    if args.radius is None and (args.search or args.strategies):
+        raise CertsymError("--search and --strategies need --radius R")
+    if args.radius is not None:
+        return _falsify_adversarial(system, bnn, _falsify_radius(system, args.radius), rng, args)
     hit = find_unsafe_trajectory(system, lambda t, x: bnn.forward(x[None])[0], rng,
                                  k=args.samples, t_final=args.time)
     if hit is None:
@@ -128,6 +148,70 @@ def cmd_falsify(args) -> int:
     x0, x_hit = hit
     print(f"{system.name}: the mean network's closed loop from {np.round(x0, 6).tolist()} "
           f"reaches X_u at {np.round(x_hit, 6).tolist()} (float simulation)")
+    return 1
+
+
+def _starts_text(system, k: int) -> str:
+    extra = {"box": " and the corners of Theta", "ball": " and the axis extremes of Theta"}
+    return f"{k} starts{extra.get(system.initial.kind, '')}"
+
+
+def _falsify_adversarial(system, bnn, r: float, rng, args) -> int:
+    """Weights varying in time inside W(r) = mu +- r sigma: an attacker steers u(t) within the
+    range of the network over W(r) at the current state (simulate.find_adversarial_trajectory)."""
+    from .simulate import STRATEGIES, find_adversarial_trajectory, find_constant_weight_violation
+    if bnn.n_bayes == 0:
+        raise CertsymError(f"{system.name}: the network has no Bayesian weights")
+    strategies = tuple(args.strategies.split(",")) if args.strategies else STRATEGIES
+    bad = [s for s in strategies if s not in STRATEGIES]
+    if bad:
+        raise CertsymError(f"--strategies: unknown {', '.join(bad)} "
+                           f"(known: {', '.join(STRATEGIES)})")
+    t0 = time.time()
+    if args.search:
+        return _falsify_search(system, bnn, r, strategies, args)
+    hit = find_adversarial_trajectory(system, bnn, r, rng, k=args.samples, t_final=args.time,
+                                      strategies=strategies)
+    if hit is None:
+        print(f"{system.name}: no adversarial trajectory found with weights varying in "
+              f"W(r = {r:.10g}) ({_starts_text(system, args.samples)}, strategies "
+              f"{', '.join(strategies)}, t <= {args.time}, {time.time() - t0:.1f} s); "
+              f"this is testing, not a proof")
+        return 0
+    x0, x_hit, strategy = hit
+    const = find_constant_weight_violation(system, bnn, r, x0, [x0, x_hit], rng,
+                                           t_final=args.time)
+    if const is None:
+        extra = "constant weights tried (the extreme vertices at the start and the hit, 20 " \
+                "random vertices of W) stayed safe"
+    else:
+        extra = f"even constant weights ({const[0]}) reach X_u at " \
+                f"{np.round(const[1], 6).tolist()}"
+    print(f"{system.name}: with weights varying in W(r = {r:.10g}) an attacker drives the closed "
+          f"loop from {np.round(x0, 6).tolist()} into X_u at {np.round(x_hit, 6).tolist()} "
+          f"(strategy {strategy}, float simulation): no certificate can prove W({r:.10g}) safe; "
+          f"{extra}")
+    return 1
+
+
+def _falsify_search(system, bnn, r_hi: float, strategies, args) -> int:
+    from .simulate import smallest_adversarial_radius
+    t0 = time.time()
+    r, hit = smallest_adversarial_radius(system, bnn, r_hi=r_hi, steps=args.search_steps,
+                                         seed=args.seed, k=args.samples, t_final=args.time,
+                                         strategies=strategies)
+    if hit is None:
+        print(f"{system.name}: no adversarial trajectory found with weights varying in "
+              f"W(r = {r_hi:.10g}), the upper end of the search "
+              f"({_starts_text(system, args.samples)}, t <= {args.time}, {time.time() - t0:.1f} s); this is testing, "
+              f"not a proof")
+        return 0
+    x0, x_hit, strategy = hit
+    print(f"{system.name}: smallest attacked radius by bisection on [0, {r_hi:.10g}] "
+          f"({args.search_steps} steps): r = {r:.10g}; with weights varying in W(r = {r:.10g}) an "
+          f"attacker drives the closed loop from {np.round(x0, 6).tolist()} into X_u at "
+          f"{np.round(x_hit, 6).tolist()} (strategy {strategy}, float simulation): no "
+          f"certificate can prove W({r:.10g}) safe ({time.time() - t0:.1f} s)")
     return 1
 
 
@@ -330,9 +414,20 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--intervals", action="store_true",
                     help="only measure interval box checks per second (numpy vs mpmath)")
     bn.set_defaults(func=cmd_bench)
-    f = sub.add_parser("falsify", help="simulate the mean network from Theta, look for X_u")
+    f = sub.add_parser("falsify", help="simulate the mean network (or, with --radius, an "
+                       "attacker steering the weights inside W(r)) from Theta, look for X_u")
     f.add_argument("system")
-    f.add_argument("--samples", type=int, default=200)
+    f.add_argument("--radius", default=None, metavar="R",
+                   help="attack with weights varying in time inside W(R) = mu +- R sigma; R a "
+                        "number or 'paper' (the [paper] r_S of the system file)")
+    f.add_argument("--strategies", default=None,
+                   help="with --radius: comma-separated subset of greedy,lookahead,lo,hi,random")
+    f.add_argument("--samples", type=int, default=None,
+                   help="sampled starts in Theta (default 200; with --radius 100, plus corners)")
+    f.add_argument("--search", action="store_true",
+                   help="with --radius R: bisection on [0, R] for the smallest radius at which "
+                        "the attack succeeds (an upper bound of the safe radii, float evidence)")
+    f.add_argument("--search-steps", type=int, default=8)
     f.add_argument("--time", type=float, default=10.0)
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=cmd_falsify)
