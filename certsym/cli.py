@@ -337,7 +337,8 @@ def cmd_bench(args) -> int:
         return 0
     if args.phase1:
         return bench.phase1(args.names, Path(args.out) / "phase1", not args.no_readme, log=_log)
-    return bench.main(args.names, Path(args.out), [], not args.no_readme, log=_log)
+    return bench.main(args.names, Path(args.out), [], not args.no_readme, log=_log,
+                      jobs=args.jobs)
 
 
 def _barrier_options(b) -> None:
@@ -409,6 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("names", nargs="*", help="benchmark names (default: all twelve)")
     bn.add_argument("--out", default="certificates", help="folder for certificates and tables")
     bn.add_argument("--no-readme", action="store_true", help="do not update README.md")
+    bn.add_argument("--jobs", type=int, default=1, help="benchmarks run at the same time")
     bn.add_argument("--phase1", action="store_true",
                     help="only phase 1 (the SOS route); certificates in OUT/phase1/")
     bn.add_argument("--intervals", action="store_true",
