@@ -439,8 +439,14 @@ def _densify_sets(lp, B_num, r, lam, rng, log, k: int = 100_000, keep: int = 100
     theta = sample_region(system.initial, rng, k)
     v = lp.features(theta)[0] @ b
     lp.samples.theta = np.vstack([lp.samples.theta, theta[np.argsort(v)[:keep]]])
-    unsafe = np.vstack([sample_region(reg, rng, k) for reg in system.unsafe
-                        if reg.kind in ("box", "ball")] or [np.zeros((0, system.n))])
+    from .pipeline import piece_boxes
+    parts = [sample_region(reg, rng, k) for reg in system.unsafe if reg.kind in ("box", "ball")]
+    for region, box in zip([reg for reg in system.unsafe for _ in reg.pieces(system.xs)],
+                           piece_boxes(system)):
+        if region.kind == "outside_box":           # a slab: uniform in its box
+            b = np.array([[float(lo), float(hi)] for lo, hi in box])
+            parts.append(rng.uniform(b[:, 0], b[:, 1], size=(k // 4, system.n)))
+    unsafe = np.vstack(parts or [np.zeros((0, system.n))])
     if len(unsafe):
         v = lp.features(unsafe)[0] @ b
         lp.samples.unsafe = np.vstack([lp.samples.unsafe, unsafe[np.argsort(-v)[:keep]]])

@@ -164,8 +164,7 @@ def prove_set_claims(prob, B_y, log) -> list[dict]:
     claims = []
     sos = prove_x(B_y - eps, *prob.theta, "initial-set claim", _frame(prob.system.initial))
     claims.append({"kind": "initial", "margin": fraction_str(MARGIN), **claim_json(sos)})
-    frames = [_frame(region) for region in prob.system.unsafe
-              for _ in region.pieces(prob.system.xs)]
+    frames = piece_frames(prob.system)
     for i, (ineqs, eqs) in enumerate(prob.pieces):
         sos = prove_x(-B_y - eps, ineqs, eqs, f"unsafe-piece {i} claim", frames[i])
         claims.append({"kind": "unsafe", "piece": i, "margin": fraction_str(MARGIN),
@@ -173,45 +172,34 @@ def prove_set_claims(prob, B_y, log) -> list[dict]:
     return claims
 
 
+def piece_boxes(system) -> list:
+    """A bounding box of every unsafe piece within the domain (None where unknown), in
+    certificate order; an outside_box region has one slab per face."""
+    dom = system.domain.bounding_box()
+    out = []
+    for region in system.unsafe:
+        if region.kind == "outside_box" and dom is not None:
+            for i, (lo, hi) in enumerate(region.box):
+                for a, b in ((dom[i][0], lo), (hi, dom[i][1])):
+                    box = list(dom)
+                    box[i] = (min(a, b), max(a, b))
+                    out.append(box)
+        else:
+            out.extend([region.bounding_box()] * len(region.pieces(system.xs)))
+    return out
+
+
+def piece_frames(system) -> list:
+    return [None if box is None else _frame_of_box(box) for box in piece_boxes(system)]
+
+
 def _frame(region):
-    """Centre and half-widths (simple dyadics) of a box or ball set, or None."""
     box = region.bounding_box()
-    if box is None:
-        return None
+    return None if box is None else _frame_of_box(box)
+
+
+def _frame_of_box(box):
+    """Centre and half-widths (simple dyadics) of a box."""
     c = [Fraction(round((a + b) / 2 * 64), 64) for a, b in box]
     s = [Fraction(max(1, round((b - a) / 2 * 64)), 64) for a, b in box]
     return c, s
-
-
-def _prove_claims(prob, search, B_y, gamma_q, log) -> list[dict]:
-    n = prob.n
-    eps = P.fmpq_of(MARGIN)
-    claims = prove_set_claims(prob, B_y, log)
-    lie_ineqs, lie_eqs = prob.lie
-    gq = P.fmpq_of(gamma_q)
-    grads = [B_y.derivative(i) for i in range(n)]
-    from tqdm import tqdm
-    # with gamma = 0 the vertices e = -gamma and e = +gamma coincide: one claim each
-    vertices = [v for v in prob.vertices if gamma_q != 0 or v.e_sign == 1]
-    for k, v in enumerate(tqdm(vertices, desc="exact Lie claims", unit="claim",
-                               leave=False, disable=None)):
-        L = P.context(n).from_dict({})
-        for i in range(n):
-            s = P.fmpq_of(prob.scale[i])
-            F1 = prob.F1y[i] + P.fmpq_of(v.delta1[i]) / s
-            G = prob.F0y[i] + P.fmpq_of(v.delta0[i]) / s + F1 * (prob.py + v.e_sign * gq)
-            L = L + grads[i] * G
-        sos = prove_sos(L - eps, lie_ineqs, list(lie_eqs) + [B_y], search.D_lie, n,
-                        f"Lie claim at vertex {k}")
-        lam = [mu for j, mu in sos.eq_multipliers if j == len(lie_eqs)]
-        sos.eq_multipliers = [(j, mu) for j, mu in sos.eq_multipliers if j < len(lie_eqs)]
-        lam_y = lam[0] if lam else P.context(n).from_dict({})
-        sx = to_x(sos, prob.center, prob.scale, n)
-        lam_x = P.inverse_affine_substitution(lam_y, prob.center, prob.scale)
-        claims.append({"kind": "lie", "e": fraction_str(v.e_sign * gamma_q),
-                       "delta0": [fraction_str(d) for d in v.delta0],
-                       "delta1": [fraction_str(d) for d in v.delta1],
-                       "lambda": P.encode(lam_x), "margin": fraction_str(MARGIN),
-                       **claim_json(sx)})
-    log(f"  proved {len(claims)} SOS identities exactly")
-    return claims

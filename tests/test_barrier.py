@@ -73,3 +73,28 @@ def test_closed_loop_inside_control_set_stays_safe(lds):
         _, X = simulate(s, lambda t, x: pf(x) + e(t), x0, 15.0)
         assert not any(m(X).any() for m in unsafe)
         assert all(a < v < b for row in X for v, (a, b) in zip(row, inner))
+
+
+@pytest.mark.parametrize("name", ["chesi_4d", "pendulum", "bicycle_steering_box"])
+def test_piece_boxes_bound_each_unsafe_piece_in_order(name):
+    """The frames used to retry set claims: piece k's box holds piece k (within the domain)."""
+    import sympy as sp
+    from certsym.pipeline import piece_boxes
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1] / "examples"
+    path = root / "benchmarks" / f"{name}.toml"
+    s = load_system(path if path.exists() else root / "variants" / f"{name}.toml")
+    boxes = piece_boxes(s)
+    pieces = s.unsafe_pieces()
+    assert len(boxes) == len(pieces)
+    dom = np.array([[float(a), float(b)] for a, b in s.domain.bounding_box()])
+    rng = np.random.default_rng(0)
+    X = rng.uniform(dom[:, 0], dom[:, 1], size=(20000, s.n))
+    for box, (ineqs, eqs) in zip(boxes, pieces):
+        b = np.array([[float(lo), float(hi)] for lo, hi in box])
+        ok = np.ones(len(X), bool)
+        for g in ineqs:
+            ok &= np.asarray(sp.lambdify([s.xs], g, "numpy")(list(X.T)), float) >= 0
+        inside = X[ok]
+        assert len(inside) > 0
+        assert ((inside >= b[:, 0] - 1e-12) & (inside <= b[:, 1] + 1e-12)).all()
