@@ -444,8 +444,8 @@ def _densify_sets(lp, B_num, r, lam, rng, log, k: int = 100_000, keep: int = 100
     for region, box in zip([reg for reg in system.unsafe for _ in reg.pieces(system.xs)],
                            piece_boxes(system)):
         if region.kind == "outside_box":           # a slab: uniform in its box
-            b = np.array([[float(lo), float(hi)] for lo, hi in box])
-            parts.append(rng.uniform(b[:, 0], b[:, 1], size=(k // 4, system.n)))
+            edges = np.array([[float(lo), float(hi)] for lo, hi in box])
+            parts.append(rng.uniform(edges[:, 0], edges[:, 1], size=(k // 4, system.n)))
     unsafe = np.vstack(parts or [np.zeros((0, system.n))])
     if len(unsafe):
         v = lp.features(unsafe)[0] @ b

@@ -203,3 +203,37 @@ def _frame_of_box(box):
     c = [Fraction(round((a + b) / 2 * 64), 64) for a, b in box]
     s = [Fraction(max(1, round((b - a) / 2 * 64)), 64) for a, b in box]
     return c, s
+
+
+def _prove_claims(prob, search, B_y, gamma_q, log) -> list[dict]:
+    n = prob.n
+    eps = P.fmpq_of(MARGIN)
+    claims = prove_set_claims(prob, B_y, log)
+    lie_ineqs, lie_eqs = prob.lie
+    gq = P.fmpq_of(gamma_q)
+    grads = [B_y.derivative(i) for i in range(n)]
+    from tqdm import tqdm
+    # with gamma = 0 the vertices e = -gamma and e = +gamma coincide: one claim each
+    vertices = [v for v in prob.vertices if gamma_q != 0 or v.e_sign == 1]
+    for k, v in enumerate(tqdm(vertices, desc="exact Lie claims", unit="claim",
+                               leave=False, disable=None)):
+        L = P.context(n).from_dict({})
+        for i in range(n):
+            s = P.fmpq_of(prob.scale[i])
+            F1 = prob.F1y[i] + P.fmpq_of(v.delta1[i]) / s
+            G = prob.F0y[i] + P.fmpq_of(v.delta0[i]) / s + F1 * (prob.py + v.e_sign * gq)
+            L = L + grads[i] * G
+        sos = prove_sos(L - eps, lie_ineqs, list(lie_eqs) + [B_y], search.D_lie, n,
+                        f"Lie claim at vertex {k}")
+        lam = [mu for j, mu in sos.eq_multipliers if j == len(lie_eqs)]
+        sos.eq_multipliers = [(j, mu) for j, mu in sos.eq_multipliers if j < len(lie_eqs)]
+        lam_y = lam[0] if lam else P.context(n).from_dict({})
+        sx = to_x(sos, prob.center, prob.scale, n)
+        lam_x = P.inverse_affine_substitution(lam_y, prob.center, prob.scale)
+        claims.append({"kind": "lie", "e": fraction_str(v.e_sign * gamma_q),
+                       "delta0": [fraction_str(d) for d in v.delta0],
+                       "delta1": [fraction_str(d) for d in v.delta1],
+                       "lambda": P.encode(lam_x), "margin": fraction_str(MARGIN),
+                       **claim_json(sx)})
+    log(f"  proved {len(claims)} SOS identities exactly")
+    return claims
