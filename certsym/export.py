@@ -202,13 +202,18 @@ def _relative(path: str) -> str:
 
 def _results_table(cert: dict) -> str:
     b = cert["barrier"]
-    paper = cert.get("meta", {}).get("paper", {}) or {}
+    paper = cert.get("meta", {}).get("paper", {}) or _paper_of_system_file(cert)
     w = cert.get("weights")
     b0 = w["boxes"][0] if w else {}
     ours_r = tex_rational(b0.get("radius", b0.get("inner_radius"))) if w else "--"
-    ours_m = f"{float(Fraction(w['mass_lower_bound'])):.4g}" if w else "--"
+    ours_w = f"{float(Fraction(w['mass_lower_bound'])):.4g}" if w else "--"
+    ours_m = ours_w
+    if w and len(w["boxes"]) > 1:        # P_S: the first box alone; P_SWB: the union W
+        ours_m = f"{float(_first_box_mass(w)):.4g}"
+    else:
+        ours_w = "--"
     gamma = f"{float(Fraction(b['gamma'])):.4g}" if b.get("gamma") else "--"
-    rows = [("this certificate", gamma, f"${ours_r}$", ours_m, "--"),
+    rows = [("this certificate", gamma, f"${ours_r}$", ours_m, ours_w),
             ("Zeng et al. (published)", str(paper.get("gamma", "--")), str(paper.get("r_S", "--")),
              str(paper.get("P_S", "--")), str(paper.get("P_SWB", "--")))]
     if "lechner_r" in paper:
@@ -218,8 +223,40 @@ def _results_table(cert: dict) -> str:
     text += "".join(" & ".join(r) + " \\\\\n" for r in rows)
     text += ("\\bottomrule\n\\end{tabular}\n\\end{center}\n"
              "The published $P_{SWB}$ is a per-coordinate product of unions, not a sound bound; "
-             "ours are proven lower bounds.\n\n")
+             "ours are proven lower bounds: $P_S$ of the first box (it contains "
+             "$\\mu \\pm r_S\\sigma$), $P_{SWB}$ of the union $W$ of all boxes.\n\n")
     return text
+
+
+def _paper_of_system_file(cert) -> dict:
+    """The [paper] table of the system file the certificate names (project-relative)."""
+    import tomllib
+    name = cert.get("meta", {}).get("system_file")
+    if not name:
+        return {}
+    path = Path(name)
+    if not path.is_absolute() and not path.exists():
+        path = Path(__file__).resolve().parents[1] / name
+    try:
+        return tomllib.loads(path.read_text()).get("paper", {})
+    except (OSError, tomllib.TOMLDecodeError):
+        return {}
+
+
+def _first_box_mass(w) -> Fraction:
+    """Proven lower bound (arb) of the Gaussian mass of the first weight box."""
+    from .weights import box_mass_lower
+    mean, std = w["network"]["mean"], w["network"]["std"]
+
+    def entry(arrs, p_, i):
+        flat = arrs[p_]
+        while isinstance(flat[0], list):
+            flat = [v for row in flat for v in row]
+        return Fraction(flat[i])
+    mu = [entry(mean, p_, i) for p_, i in w["bayes_index"]]
+    sd = [entry(std, p_, i) for p_, i in w["bayes_index"]]
+    box = w["boxes"][0]
+    return box_mass_lower([Fraction(v) for v in box["lo"]], [Fraction(v) for v in box["hi"]], mu, sd)
 
 
 # ------------------------------------------------------------------------------- plots
