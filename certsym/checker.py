@@ -36,7 +36,8 @@ ACCEPT means that all of the following were verified:
    and each leaf's reason holds in outward-rounded interval arithmetic (mpmath, 53 bits):
    B > 0, B < 0, a Lie-region inequality < 0, or the condition of the target (`cond`:
    lower(A + Bb*U) > 0; `tube`: U - p inside [-gamma, gamma]) with U the interval forward
-   pass over the leaf and the weight box. The claimed mass does not exceed the lower end of
+   pass over the leaf and the weight box; B and `cond` also by mean-value forms at the
+   leaf's midpoint (docs/CERTIFICATE.md). The claimed mass does not exceed the lower end of
    sum_boxes prod_k (erf(z_hi) - erf(z_lo)) / 2 computed in arb.
 
 Usage: python -m certsym.checker FILE [--system TOML] [--json]   (exit 0 ACCEPT, 1 REJECT)
@@ -718,6 +719,11 @@ def _frac(x) -> Fraction:
     return Fraction(*libmp.to_rational(x))
 
 
+def _midpoint(x: tuple):
+    """A point of the interval x = (a, b): (a + b) / 2 rounded to nearest lies in [a, b]."""
+    return libmp.mpf_shift(libmp.mpf_add(x[0], x[1], IV_PREC + 1, libmp.round_nearest), -1)
+
+
 def _relu(z: tuple) -> tuple:
     a, b = z
     return (a if libmp.mpf_sign(a) >= 0 else libmp.fzero, b if libmp.mpf_sign(b) >= 0 else libmp.fzero)
@@ -897,6 +903,48 @@ def iv_forward(N: Network, Wiv: dict, X: list) -> tuple:
     return U
 
 
+def _drelu(z: tuple) -> tuple:
+    """The range of relu' over z (Clarke's gradient where z contains 0): 1, 0 or [0, 1]."""
+    one, zero = libmp.fone, libmp.fzero
+    if libmp.mpf_sign(z[0]) > 0:
+        return (one, one)
+    return (zero, zero) if libmp.mpf_sign(z[1]) < 0 else (zero, one)
+
+
+def iv_jacobian(N: Network, Wiv: dict, X: list) -> list:
+    """Intervals containing d pi_w(x) / d x_k for all x in X, w in the box (the chain rule
+    through both layers with relu' ranges), k = 1..n."""
+    n = len(X)
+    if N.fixed is not None:
+        mW, h0, dh0 = Wiv["mW"], [], []
+        for q, z in enumerate(Wiv["mb"]):
+            for i, x in enumerate(X):
+                z = _iadd(z, _imul(x, mW[i][q], IV_PREC), IV_PREC)
+            h0.append(_relu(z))
+            r = _drelu(z)
+            dh0.append([_imul(r, mW[k][q], IV_PREC) for k in range(n)])
+    else:
+        one = (libmp.fone, libmp.fone)
+        h0, dh0 = X, [[one if i == k else _ZERO for k in range(n)] for i in range(n)]
+    W0, b0, W1 = Wiv["W_0"], Wiv["b_0"], Wiv["W_1"]
+    H = len(b0)
+    J = [_ZERO] * n
+    for j in range(H):
+        z = b0[j]
+        for i, h in enumerate(h0):
+            z = _iadd(z, _imul(h, W0[i * H + j], IV_PREC), IV_PREC)
+        r = _drelu(z)
+        if r == _ZERO:
+            continue
+        gain = _imul(r, W1[j], IV_PREC)
+        for k in range(n):
+            t = _ZERO
+            for i in range(len(h0)):
+                t = _iadd(t, _imul(dh0[i][k], W0[i * H + j], IV_PREC), IV_PREC)
+            J[k] = _iadd(J[k], _imul(gain, t, IV_PREC), IV_PREC)
+    return J
+
+
 class LeafTests:
     """The discharge test of every REASON, compiled once: leaf(X) -> None if it holds, else why."""
 
@@ -905,6 +953,8 @@ class LeafTests:
         n = P.S.n
         self.pB = Powers()
         self.B = iv_poly(P.B, self.pB)
+        self.pD = Powers()  # the gradient of B, for the mean-value form of B
+        self.dB = [iv_poly(d, self.pD) for d in P.dB]
         self.lie = []
         for g in P.lie[0]:
             pw = Powers()
@@ -914,12 +964,59 @@ class LeafTests:
             self.parts = [(iv_poly(P.dB[i], self.pc), iv_poly(P.F0[i], self.pc), iv_poly(P.F1[i], self.pc),
                            span_interval(P.delta0[i][0], P.delta0[i][-1]),
                            span_interval(P.delta1[i][0], P.delta1[i][-1])) for i in range(n)]
+            # the mean-value form of the condition: second derivatives of B, first of F0, F1
+            self.second = [[(iv_poly(P.dB[i].derivative(k), self.pc), iv_poly(P.F0[i].derivative(k), self.pc),
+                             iv_poly(P.F1[i].derivative(k), self.pc)) for i in range(n)] for k in range(n)]
         else:
             self.p = iv_poly(P.p, self.pc)
 
+    def affine(self, pw: list) -> tuple:
+        """A = sum_i D_i (F0_i + R0_i), Bb = sum_i D_i (F1_i + R1_i), and the parts."""
+        A = Bb = _ZERO
+        D, F0s, F1s = [], [], []
+        for dB, F0, F1, R0, R1 in self.parts:
+            D.append(iv_eval(dB, pw))
+            F0s.append(_iadd(iv_eval(F0, pw), R0, IV_PREC))
+            F1s.append(_iadd(iv_eval(F1, pw), R1, IV_PREC))
+            A = _iadd(A, _imul(D[-1], F0s[-1], IV_PREC), IV_PREC)
+            Bb = _iadd(Bb, _imul(D[-1], F1s[-1], IV_PREC), IV_PREC)
+        return A, Bb, D, F0s, F1s
+
+    def cond_mean_value(self, X, Wiv, pw, Bb, D, F0s, F1s, U):
+        """Lower end of g(c) + sum_k G_k (X_k - c_k), g = A + Bb*pi for each fixed remainder
+        value and weight, c the midpoint: G_k = dA_k + dBb_k*U + Bb*J_k with
+        dA_k = sum_i (d2B/dx_i dx_k (F0_i + R0_i) + D_i dF0_i/dx_k), dBb_k likewise (F1, R1),
+        J_k the interval derivative of the network (iv_jacobian)."""
+        C = [(m, m) for m in (_midpoint(x) for x in X)]
+        Ac, Bc, _, _, _ = self.affine(self.pc.compute(C))
+        g = _iadd(Ac, _imul(Bc, iv_forward(self.N, Wiv, C), IV_PREC), IV_PREC)
+        J = iv_jacobian(self.N, Wiv, X)
+        for k, row in enumerate(self.second):
+            dA = dBb = _ZERO
+            for i, (ddB, dF0, dF1) in enumerate(row):
+                H = iv_eval(ddB, pw)
+                dA = _iadd(dA, _iadd(_imul(H, F0s[i], IV_PREC), _imul(D[i], iv_eval(dF0, pw), IV_PREC),
+                                     IV_PREC), IV_PREC)
+                dBb = _iadd(dBb, _iadd(_imul(H, F1s[i], IV_PREC), _imul(D[i], iv_eval(dF1, pw), IV_PREC),
+                                       IV_PREC), IV_PREC)
+            G = _iadd(_iadd(dA, _imul(dBb, U, IV_PREC), IV_PREC), _imul(Bb, J[k], IV_PREC), IV_PREC)
+            g = _iadd(g, _imul(G, _isub(X[k], C[k], IV_PREC), IV_PREC), IV_PREC)
+        return g[0]
+
+    def B_range(self, X: list) -> tuple:
+        """B(X), natural extension intersected with the mean-value form at the midpoint c:
+        B(c) + sum_k dB/dx_k(X) (X_k - c_k) (c a float point of X, as the point interval)."""
+        lo, hi = iv_eval(self.B, self.pB.compute(X))
+        C = [(m, m) for m in (_midpoint(x) for x in X)]
+        mv = iv_eval(self.B, self.pB.compute(C))
+        D = self.pD.compute(X)
+        for k, d in enumerate(self.dB):
+            mv = _iadd(mv, _imul(iv_eval(d, D), _isub(X[k], C[k], IV_PREC), IV_PREC), IV_PREC)
+        return (lo if libmp.mpf_ge(lo, mv[0]) else mv[0]), (hi if libmp.mpf_le(hi, mv[1]) else mv[1])
+
     def check(self, reason: str, X: list, Wiv) -> str | None:
         if reason in ("B>0", "B<0"):
-            lo, hi = iv_eval(self.B, self.pB.compute(X))
+            lo, hi = self.B_range(X)
             if reason == "B>0":
                 return None if libmp.mpf_sign(lo) > 0 else f"lower(B(X)) = {libmp.to_str(lo, 8)} is not > 0"
             return None if libmp.mpf_sign(hi) < 0 else f"upper(B(X)) = {libmp.to_str(hi, 8)} is not < 0"
@@ -931,13 +1028,15 @@ class LeafTests:
         pw = self.pc.compute(X)
         U = iv_forward(self.N, Wiv, X)
         if reason == "cond":
-            A = Bb = _ZERO
-            for dB, F0, F1, R0, R1 in self.parts:
-                D = iv_eval(dB, pw)
-                A = _iadd(A, _imul(D, _iadd(iv_eval(F0, pw), R0, IV_PREC), IV_PREC), IV_PREC)
-                Bb = _iadd(Bb, _imul(D, _iadd(iv_eval(F1, pw), R1, IV_PREC), IV_PREC), IV_PREC)
+            A, Bb, D, F0s, F1s = self.affine(pw)
             lo = _iadd(A, _imul(Bb, U, IV_PREC), IV_PREC)[0]
-            return None if libmp.mpf_sign(lo) > 0 else f"lower(A + Bb*U) = {libmp.to_str(lo, 8)} is not > 0"
+            if libmp.mpf_sign(lo) > 0:
+                return None
+            mv = self.cond_mean_value(X, Wiv, pw, Bb, D, F0s, F1s, U)
+            if libmp.mpf_sign(mv) > 0:
+                return None
+            return (f"lower(A + Bb*U) = {libmp.to_str(lo, 8)} and its mean-value form "
+                    f"{libmp.to_str(mv, 8)} are not > 0")
         lo, hi = _isub(U, iv_eval(self.p, pw), IV_PREC)
         if -self.gamma <= _frac(lo) and _frac(hi) <= self.gamma:
             return None

@@ -109,6 +109,11 @@ def irelu(a):
     return np.maximum(a[0], 0.0), np.maximum(a[1], 0.0)
 
 
+def midpoints(lo, hi):
+    """The float midpoint of every box (inside it)."""
+    return np.minimum(np.maximum(lo + (hi - lo) / 2, lo), hi)
+
+
 class IntervalPoly:
     """Natural interval extension of sum_alpha c_alpha prod_i X_i^alpha_i, terms in the
     certificate's order (sorted exponent vectors), coefficients enclosed outward."""
@@ -186,6 +191,50 @@ def network_range(bnn, W: WeightBox, lo: np.ndarray, hi: np.ndarray):
     return out
 
 
+def _drelu(z):
+    """Clarke derivative range of relu over the interval z: 1, 0, or [0, 1]."""
+    return np.where(z[0] > 0, 1.0, 0.0), np.where(z[1] < 0, 0.0, 1.0)
+
+
+def network_jacobian(bnn, W: WeightBox, lo: np.ndarray, hi: np.ndarray) -> list:
+    """Enclosures of d pi_w(x) / d x_k over the boxes and W, k = 1..n: the chain rule with
+    relu derivative ranges (Clarke gradients; Lebourg's mean-value theorem)."""
+    N, n = lo.shape
+    full = lambda v: (np.full(N, v), np.full(N, v))            # noqa: E731
+    if bnn.mW is not None:
+        mW, mb = bnn.mW.astype(float), bnn.mb.astype(float)
+        h, dh = [], []
+        for q in range(mW.shape[1]):
+            acc = full(mb[q])
+            for i in range(n):
+                acc = iadd(acc, imul((lo[:, i], hi[:, i]), full(mW[i, q])))
+            h.append(irelu(acc))
+            r = _drelu(acc)
+            dh.append([imul(r, full(mW[k, q])) for k in range(n)])
+    else:
+        h, dh = [(lo[:, i], hi[:, i]) for i in range(n)], None
+    W0lo, W0hi, b0lo, b0hi = W.lo["W_0"], W.hi["W_0"], W.lo["b_0"], W.hi["b_0"]
+    W1lo, W1hi = W.lo["W_1"][:, 0], W.hi["W_1"][:, 0]
+    J = [(np.zeros(N), np.zeros(N)) for _ in range(n)]
+    for j in range(W0lo.shape[1]):
+        z = (np.full(N, b0lo[j]), np.full(N, b0hi[j]))
+        for i, h_i in enumerate(h):
+            z = iadd(z, imul(h_i, (np.full(N, W0lo[i, j]), np.full(N, W0hi[i, j]))))
+        r = _drelu(z)
+        if not r[1].any():
+            continue
+        gain = imul(r, (np.full(N, W1lo[j]), np.full(N, W1hi[j])))
+        for k in range(n):
+            if dh is None:
+                t = (np.full(N, W0lo[k, j]), np.full(N, W0hi[k, j]))
+            else:
+                t = (np.zeros(N), np.zeros(N))
+                for i in range(len(h)):
+                    t = iadd(t, imul(dh[i][k], (np.full(N, W0lo[i, j]), np.full(N, W0hi[i, j]))))
+            J[k] = iadd(J[k], imul(gain, t))
+    return J
+
+
 class LeafTests:
     """The discharge tests of docs/CERTIFICATE.md, vectorized over boxes."""
 
@@ -193,7 +242,12 @@ class LeafTests:
         B = P.decode(barrier["B"], n)
         self.B = IntervalPoly(B)
         self.dB = [IntervalPoly(B.derivative(i)) for i in range(n)]
+        self.ddB = [[IntervalPoly(B.derivative(i).derivative(k)) for k in range(n)] for i in range(n)]
         models = barrier["dynamics_models"]
+        f0s = [P.decode(m["f0"], n) for m in models]
+        f1s = [P.decode(m["f1"], n) for m in models]
+        self.dF0 = [[IntervalPoly(f.derivative(k)) for k in range(n)] for f in f0s]
+        self.dF1 = [[IntervalPoly(f.derivative(k)) for k in range(n)] for f in f1s]
         self.F0 = [IntervalPoly(P.decode(m["f0"], n)) for m in models]
         self.F1 = [IntervalPoly(P.decode(m["f1"], n)) for m in models]
         self.R0 = [(float_down(Fraction(m["f0_remainder"][0])), float_up(Fraction(m["f0_remainder"][1])))
@@ -208,6 +262,16 @@ class LeafTests:
         self.target = target
         self.n = n
 
+    def B_range(self, lo, hi):
+        """B over the boxes: the natural extension intersected with the mean-value form
+        B(c) + sum_k dB/dx_k(X) (X_k - c_k) at the midpoints c (docs/CERTIFICATE.md)."""
+        Blo, Bhi = self.B(lo, hi)
+        c = midpoints(lo, hi)
+        mv = self.B(c, c)
+        for k in range(self.n):
+            mv = iadd(mv, imul(self.dB[k](lo, hi), (down(lo[:, k] - c[:, k]), up(hi[:, k] - c[:, k]))))
+        return np.maximum(Blo, mv[0]), np.minimum(Bhi, mv[1])
+
     def affine_parts(self, lo, hi):
         """a = sum_i dB_i * (F0_i + R0_i), b = sum_i dB_i * (F1_i + R1_i) as intervals."""
         N = lo.shape[0]
@@ -221,11 +285,37 @@ class LeafTests:
             b = iadd(b, imul(d, f1))
         return a, b
 
+    def cond_mean_value(self, bnn, W, lo, hi, blo, bhi, ulo, uhi):
+        """Lower end of the mean-value form of g = a + b pi_w at the midpoints c, for every
+        fixed remainder value and weight: g(c) + sum_k G_k (X_k - c_k) with
+        G_k = da/dx_k + db/dx_k U + b J_k, da/dx_k = sum_i (d2B/dx_i dx_k (F0_i + R0_i) +
+        dB/dx_i dF0_i/dx_k), db/dx_k likewise with F1, R1 (docs/CERTIFICATE.md)."""
+        N = lo.shape[0]
+        c = midpoints(lo, hi)
+        ac, bc = self.affine_parts(c, c)
+        g = iadd(ac, imul(bc, network_range(bnn, W, c, c)))
+        J = network_jacobian(bnn, W, lo, hi)
+        D = [self.dB[i](lo, hi) for i in range(self.n)]
+        F0 = [iadd(self.F0[i](lo, hi), (np.full(N, self.R0[i][0]), np.full(N, self.R0[i][1])))
+              for i in range(self.n)]
+        F1 = [iadd(self.F1[i](lo, hi), (np.full(N, self.R1[i][0]), np.full(N, self.R1[i][1])))
+              for i in range(self.n)]
+        for k in range(self.n):
+            da = (np.zeros(N), np.zeros(N))
+            db = (np.zeros(N), np.zeros(N))
+            for i in range(self.n):
+                Hik = self.ddB[i][k](lo, hi)
+                da = iadd(da, iadd(imul(Hik, F0[i]), imul(D[i], self.dF0[i][k](lo, hi))))
+                db = iadd(db, iadd(imul(Hik, F1[i]), imul(D[i], self.dF1[i][k](lo, hi))))
+            G = iadd(iadd(da, imul(db, (ulo, uhi))), imul((blo, bhi), J[k]))
+            g = iadd(g, imul(G, (down(lo[:, k] - c[:, k]), up(hi[:, k] - c[:, k]))))
+        return g[0]
+
     def classify(self, bnn, W: WeightBox, lo, hi) -> np.ndarray:
         """Reason code per box: 0 open, 1 'B>0', 2 'B<0', 3 'cond'/'tube', 10+j 'out:j'."""
         N = lo.shape[0]
         code = np.zeros(N, np.int64)
-        Blo, Bhi = self.B(lo, hi)
+        Blo, Bhi = self.B_range(lo, hi)
         code[Blo > SAFETY] = 1
         code[(code == 0) & (Bhi < -SAFETY)] = 2
         for j, g in enumerate(self.lie):
@@ -243,6 +333,11 @@ class LeafTests:
                 a, b = self.affine_parts(l, h)
                 val = iadd(a, imul(b, U))
                 ok = val[0] > SAFETY
+                rest = np.flatnonzero(~ok)
+                if rest.size:
+                    mv = self.cond_mean_value(bnn, W, l[rest], h[rest], b[0][rest], b[1][rest],
+                                              U[0][rest], U[1][rest])
+                    ok[rest[mv > SAFETY]] = True
             else:
                 pl, ph = self.p(l, h)
                 dlo, dhi = down(U[0] - ph), up(U[1] - pl)
@@ -426,23 +521,33 @@ def shaped_radii(g: np.ndarray, K: float, r_min: float, r_cap: float = 8.0) -> n
 
 
 def shape_box(tests, bnn, root, r_S: Fraction, points, log, max_boxes, deadline, steps: int = 8):
-    """Bisection on K of the shaped box; (W, cover, mass, inner radius) or None. The inner
-    radius is the largest uniform radius inside it (it contains mean +- r*std)."""
+    """Shaped boxes by bisection on K, in two families; the one of largest mass as
+    (W, cover, mass, inner radius), or None. The inner radius is the largest uniform radius
+    inside the box (it contains mean +- r*std). Family 1 trades radius freely (radii from 0,
+    weights insensitive at the mean up to the cap); family 2 keeps S inside (radii >= r_S)
+    and counts a weight insensitive at the mean (a dead unit, which may come alive over a
+    wide box) as sensitive as the least sensitive tenth of the others."""
     g = sensitivities(bnn, points)
-    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
     pos = g[g > 0]
     if pos.size == 0:
         return None
-    # a weight that is insensitive at the mean (a dead unit) may not stay so over a wide box:
-    # it counts as sensitive as the least sensitive tenth of the others
-    g = np.maximum(g, np.quantile(pos, 0.1))
-    lo_k, hi_k = np.log(g.min()), np.log(g.max()) + 30
+    best = None
+    for g_k, floor in ((g, 0.0), (np.maximum(g, np.quantile(pos, 0.1)), float(r_S))):
+        found = _shape_family(tests, bnn, root, g_k, floor, log, max_boxes, deadline, steps)
+        if found is not None and (best is None or found[2] > best[2]):
+            best = found
+    return best
+
+
+def _shape_family(tests, bnn, root, g, floor, log, max_boxes, deadline, steps):
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    lo_k, hi_k = np.log(g[g > 0].min()), np.log(g.max()) + 30
     best = None
     for _ in range(steps):
         if time.time() > deadline:
             break
         mid = (lo_k + hi_k) / 2
-        radii = shaped_radii(g, float(np.exp(mid)), float(r_S))   # contains S
+        radii = shaped_radii(g, float(np.exp(mid)), floor)
         rq = [Fraction(int(float(v) * 1024), 1024) for v in radii]
         lo_v = [m - r * s for m, r, s in zip(mu, rq, sd)]
         hi_v = [m + r * s for m, r, s in zip(mu, rq, sd)]
@@ -450,12 +555,12 @@ def shape_box(tests, bnn, root, r_S: Fraction, points, log, max_boxes, deadline,
         cover = build_cover(tests, bnn, W, root, max_boxes)
         if cover.complete:
             mass = box_mass_lower(lo_v, hi_v, mu, sd)
-            log(f"  shaped box K = e^{mid:.2f}: verified, mass >= {float(mass):.4g}")
+            log(f"  shaped box K = e^{mid:.2f} (floor {floor:.3g}): verified, mass >= {float(mass):.4g}")
             if best is None or mass > best[2]:
                 best = (W, cover, mass, min(rq))
             lo_k = mid
         else:
-            log(f"  shaped box K = e^{mid:.2f}: open")
+            log(f"  shaped box K = e^{mid:.2f} (floor {floor:.3g}): open")
             hi_k = mid
     return best
 

@@ -198,3 +198,76 @@ def test_network_route_tampering_rejected(lds_network, tamper):
     else:
         bad["barrier"]["B"][0][1] = str(Fraction(bad["barrier"]["B"][0][1]) + Fraction(1, 10**6))
     assert checker.check_certificate(bad)["verdict"] == "REJECT"
+
+
+@pytest.mark.parametrize("name", ["unstable_lds", "pendulum_all", "chesi_4d"])
+def test_network_jacobian_encloses_finite_differences(name):
+    """Both interval derivatives of the network (numpy and the checker's mpmath) contain
+    central differences at random points and weights of the box (away from relu kinks)."""
+    from certsym import checker as C
+    s = load_system(BENCH / f"{name}.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    W = Wt.weight_box(bnn, Fraction(1))
+    rng = np.random.default_rng(1)
+    box = np.array([[float(a), float(b)] for a, b in s.domain.bounding_box()])
+    lo = rng.uniform(box[:, 0], box[:, 1] - 0.2, size=(5, s.n))
+    hi = lo + 0.2
+    J = Wt.network_jacobian(bnn, W, lo, hi)
+    cert = {"weights": {"network": Wt.network_json(bnn)}}
+    N = C.parse_network(cert["weights"]["network"], s.n)
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    Wiv = C.iv_network(N, [m - s_ for m, s_ in zip(mu, sd)], [m + s_ for m, s_ in zip(mu, sd)])
+    for b in range(len(lo)):
+        X = [C.span_interval(Fraction(a), Fraction(c)) for a, c in zip(lo[b], hi[b])]
+        Jc = C.iv_jacobian(N, Wiv, X)
+        for _ in range(20):
+            w = rng.uniform(bnn.mean_vector() - bnn.std_vector(), bnn.mean_vector() + bnn.std_vector())
+            params = bnn.params_from_vector(w)
+            x = rng.uniform(lo[b] + 1e-3, hi[b] - 1e-3)
+            for k in range(s.n):
+                e = np.zeros(s.n)
+                e[k] = 1e-6
+                d = (bnn.forward((x + e)[None], params)[0] - bnn.forward((x - e)[None], params)[0]) / 2e-6
+                assert J[k][0][b] - 1e-6 <= d <= J[k][1][b] + 1e-6
+                a_, c_ = (float(mpmath.mpf(v)) for v in Jc[k])
+                assert a_ - 1e-6 <= d <= c_ + 1e-6
+
+
+def test_mean_value_forms_are_sound_and_used(lds_full):
+    """B_range and the condition's mean-value form bound sampled values from below; on the
+    real certificate, some leaves are discharged only by the mean-value form, and the
+    checker's own mean-value test accepts them."""
+    s, bnn, cert, stats = lds_full
+    from certsym import checker as C
+    lie = [P.from_sympy(g, s.xs) for g in s.lie_region()[0]]
+    tests = Wt.LeafTests(cert["barrier"], s.n, lie, "state-wise")
+    box0 = cert["weights"]["boxes"][0]
+    W = Wt.weight_box(bnn, lo_vec=[Fraction(v) for v in box0["lo"]], hi_vec=[Fraction(v) for v in box0["hi"]])
+    rng = np.random.default_rng(2)
+    lo = rng.uniform(-0.5, 0.4, size=(400, s.n))
+    hi = lo + rng.uniform(0.001, 0.1, size=(400, s.n))
+    Blo, Bhi = tests.B_range(lo, hi)
+    a, b = tests.affine_parts(lo, hi)
+    U = Wt.network_range(bnn, W, lo, hi)
+    mv = tests.cond_mean_value(bnn, W, lo, hi, b[0], b[1], U[0], U[1])
+    natural = Wt.iadd(a, Wt.imul(b, U))[0]
+    for k in range(len(lo)):
+        X = rng.uniform(lo[k], hi[k], size=(50, s.n))
+        Bv = tests.B(X, X)
+        assert (Bv[0] >= Blo[k] - 1e-12).all() and (Bv[1] <= Bhi[k] + 1e-12).all()
+        ax, bx = tests.affine_parts(X, X)
+        g = Wt.iadd(ax, Wt.imul(bx, Wt.network_range(bnn, W, X, X)))[0]
+        assert (g >= mv[k] - 1e-9).all()
+    assert np.flatnonzero((natural <= 0) & (mv > 1e-9)).size > 0, "the mean-value form never helps"
+    # the certificate has 'cond' leaves that only the mean-value form discharges, and the
+    # checker (its own mpmath mean-value test) accepts them all
+    cover = box0["cover"]
+    bbox = [(Fraction(a), Fraction(b)) for a, b in cover["root"]]
+    leaves = C.parse_cover(cover, bbox, s.n, len(lie), "state-wise", "cover")
+    cond = [X for X, reason in leaves if reason == "cond"]
+    l = np.array([[float(c[0]) for c in X] for X in cond])
+    h = np.array([[float(c[1]) for c in X] for X in cond])
+    a, b = tests.affine_parts(l, h)
+    nat = Wt.iadd(a, Wt.imul(b, Wt.network_range(bnn, W, l, h)))[0]
+    assert (nat <= 0).sum() > 0
+    assert C.check_certificate(cert)["verdict"] == "ACCEPT"
