@@ -325,10 +325,20 @@ def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed:
         mu, sd = bnn.mean_vector(), bnn.std_vector()
         lo = (np.array([float(Fraction(v)) for v in box["lo"]]) - mu) / sd
         hi = (np.array([float(Fraction(v)) for v in box["hi"]]) - mu) / sd
-        ax.fill_between(np.arange(len(lo)), lo, hi, step="mid", color="#9ecae1")
+        idx = np.arange(len(lo))
+        more = w["boxes"][1:]
+        if more:          # how far the other boxes reach in each weight (their envelope)
+            elo = np.min([[float(Fraction(v)) for v in b["lo"]] for b in more], axis=0)
+            ehi = np.max([[float(Fraction(v)) for v in b["hi"]] for b in more], axis=0)
+            ax.fill_between(idx, (elo - mu) / sd, (ehi - mu) / sd, step="mid", color="#deebf7",
+                            label=f"reach of the {len(more)} other boxes")
+        ax.fill_between(idx, lo, hi, step="mid", color="#9ecae1", label="first box (contains S)")
         ax.set_xlabel("Bayesian weight index")
         ax.set_ylabel("verified (w - mu) / sigma")
-        ax.set_title(f"weight box S, mass >= {float(Fraction(w['mass_lower_bound'])):.6g}", fontsize=9)
+        if more:
+            ax.legend(fontsize=7, loc="lower right")
+        ax.set_title(f"weight set W ({len(w['boxes'])} disjoint boxes), mass >= "
+                     f"{float(Fraction(w['mass_lower_bound'])):.6g}", fontsize=9)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -456,11 +456,11 @@ def _densify_sets(lp, B_num, r, lam, rng, log, k: int = 100_000, keep: int = 100
 
 
 def _spread(candidates):
-    """The largest LP radius, then ones near 3/4 and 1/2 of it (a slightly smaller radius
-    often leaves a wider margin on Theta and X_u for the exact claims)."""
+    """The three largest LP radii, then ones near 3/4 and 1/2 of the largest (a smaller
+    radius often leaves a wider margin on Theta and X_u for the exact claims)."""
     if not candidates:
         return []
-    out = [candidates[0]]
+    out = list(candidates[:3])
     for frac in (0.75, 0.5):
         pick = next((c for c in candidates if c[0] <= frac * candidates[0][0] and c not in out), None)
         if pick is not None:

@@ -652,12 +652,15 @@ def _leaf_stats(section) -> dict:
 def extend_weights(cert, section, stats, system, bnn, weight_set: str = "union", log=print,
                    max_boxes: int = 200_000, core_cover: Cover | None = None,
                    budget: float = 120.0, delta: Fraction = Fraction(1, 2), samples: int = 200,
-                   seed: int = 0, leaf_budget: int = 250_000):
+                   seed: int = 0, leaf_budget: int | None = None):
     """More disjoint verified boxes beside the section's first box (the core): "union" by
     branch and bound in weight space, "sampled" by the paper's Algorithm 1 (weight_sets).
     The mass claim becomes the sum of the boxes' lower bounds."""
     from . import weight_sets as WS
     t0 = time.time()
+    if leaf_budget is None:
+        # the checker's mean-value test costs about n^4 per leaf: about 30 s of checking
+        leaf_budget = int(250_000 * (3 / max(system.n, 3)) ** 4)
     target = section["target"]
     tests = _tests(cert, system, target)
     root = cover_root(system)
