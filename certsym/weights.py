@@ -674,6 +674,10 @@ def extend_weights(cert, section, stats, system, bnn, weight_set: str = "union",
     if core_cover.level_points is None or not len(core_cover.level_points):
         log("  no leaf needs the network: nothing to gain from more boxes")
         return section, stats
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    if box_mass_lower(lo, hi, mu, sd) > 1 - Fraction(1, 10**6):
+        log("  the first box has mass > 1 - 1e-6: not worth more boxes")
+        return section, stats
     deadline = t0 + budget
     if weight_set == "union":
         g = sensitivities(bnn, core_cover.level_points)
