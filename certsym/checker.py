@@ -880,26 +880,37 @@ def iv_network(N: Network, lo: list, hi: list) -> dict:
     return out
 
 
-def iv_forward(N: Network, Wiv: dict, X: list) -> tuple:
-    """U = b1 + sum_j h1_j W1_j, h1 = relu(b0_j + sum_i h0_i W0_ij), h0 = relu(mb + x mW) or x."""
+def iv_preactivations(N: Network, Wiv: dict, X: list) -> tuple:
+    """(z0, z1): the pre-activations mb + x mW of the fixed layer (None without one) and
+    b0_j + sum_i h0_i W0_ij of the hidden layer, h0 = relu(z0) or x."""
     if N.fixed is not None:
-        mW, h0 = Wiv["mW"], []
+        mW, z0 = Wiv["mW"], []
         for k, z in enumerate(Wiv["mb"]):
             for i, x in enumerate(X):
                 z = _iadd(z, _imul(x, mW[i][k], IV_PREC), IV_PREC)
-            h0.append(_relu(z))
+            z0.append(z)
+        h0 = [_relu(z) for z in z0]
     else:
-        h0 = X
-    W0, b0, W1 = Wiv["W_0"], Wiv["b_0"], Wiv["W_1"]
+        z0, h0 = None, X
+    W0, b0 = Wiv["W_0"], Wiv["b_0"]
     H = len(b0)
-    U = Wiv["b_1"][0]
+    z1 = []
     for j in range(H):
         z = b0[j]
         for i, h in enumerate(h0):
             z = _iadd(z, _imul(h, W0[i * H + j], IV_PREC), IV_PREC)
+        z1.append(z)
+    return z0, z1
+
+
+def iv_forward(N: Network, Wiv: dict, X: list, pre=None) -> tuple:
+    """U = b1 + sum_j h1_j W1_j, h1 = relu(b0_j + sum_i h0_i W0_ij), h0 = relu(mb + x mW) or x."""
+    _, z1 = pre or iv_preactivations(N, Wiv, X)
+    U = Wiv["b_1"][0]
+    for z, w1 in zip(z1, Wiv["W_1"]):
         h = _relu(z)
         if h != _ZERO:  # adding the product 0 would give U again
-            U = _iadd(U, _imul(h, W1[j], IV_PREC), IV_PREC)
+            U = _iadd(U, _imul(h, w1, IV_PREC), IV_PREC)
     return U
 
 
@@ -911,36 +922,28 @@ def _drelu(z: tuple) -> tuple:
     return (zero, zero) if libmp.mpf_sign(z[1]) < 0 else (zero, one)
 
 
-def iv_jacobian(N: Network, Wiv: dict, X: list) -> list:
+def iv_jacobian(N: Network, Wiv: dict, X: list, pre=None) -> list:
     """Intervals containing d pi_w(x) / d x_k for all x in X, w in the box (the chain rule
     through both layers with relu' ranges), k = 1..n."""
     n = len(X)
-    if N.fixed is not None:
-        mW, h0, dh0 = Wiv["mW"], [], []
-        for q, z in enumerate(Wiv["mb"]):
-            for i, x in enumerate(X):
-                z = _iadd(z, _imul(x, mW[i][q], IV_PREC), IV_PREC)
-            h0.append(_relu(z))
-            r = _drelu(z)
-            dh0.append([_imul(r, mW[k][q], IV_PREC) for k in range(n)])
-    else:
-        one = (libmp.fone, libmp.fone)
-        h0, dh0 = X, [[one if i == k else _ZERO for k in range(n)] for i in range(n)]
-    W0, b0, W1 = Wiv["W_0"], Wiv["b_0"], Wiv["W_1"]
-    H = len(b0)
+    z0, z1 = pre or iv_preactivations(N, Wiv, X)
+    W0, W1 = Wiv["W_0"], Wiv["W_1"]
+    H = len(z1)
+    if z0 is not None:           # d h0_q / d x_k = relu'(z0_q) mW_kq
+        dh0 = [[_imul(_drelu(z), Wiv["mW"][k][q], IV_PREC) for k in range(n)] for q, z in enumerate(z0)]
     J = [_ZERO] * n
-    for j in range(H):
-        z = b0[j]
-        for i, h in enumerate(h0):
-            z = _iadd(z, _imul(h, W0[i * H + j], IV_PREC), IV_PREC)
+    for j, z in enumerate(z1):
         r = _drelu(z)
         if r == _ZERO:
             continue
         gain = _imul(r, W1[j], IV_PREC)
         for k in range(n):
-            t = _ZERO
-            for i in range(len(h0)):
-                t = _iadd(t, _imul(dh0[i][k], W0[i * H + j], IV_PREC), IV_PREC)
+            if z0 is None:       # d h0_i / d x_k is 1 for i = k, else 0
+                t = W0[k * H + j]
+            else:
+                t = _ZERO
+                for q in range(len(z0)):
+                    t = _iadd(t, _imul(dh0[q][k], W0[q * H + j], IV_PREC), IV_PREC)
             J[k] = _iadd(J[k], _imul(gain, t, IV_PREC), IV_PREC)
     return J
 
@@ -982,7 +985,7 @@ class LeafTests:
             Bb = _iadd(Bb, _imul(D[-1], F1s[-1], IV_PREC), IV_PREC)
         return A, Bb, D, F0s, F1s
 
-    def cond_mean_value(self, X, Wiv, pw, Bb, D, F0s, F1s, U):
+    def cond_mean_value(self, X, Wiv, pw, Bb, D, F0s, F1s, U, pre):
         """Lower end of g(c) + sum_k G_k (X_k - c_k), g = A + Bb*pi for each fixed remainder
         value and weight, c the midpoint: G_k = dA_k + dBb_k*U + Bb*J_k with
         dA_k = sum_i (d2B/dx_i dx_k (F0_i + R0_i) + D_i dF0_i/dx_k), dBb_k likewise (F1, R1),
@@ -990,11 +993,14 @@ class LeafTests:
         C = [(m, m) for m in (_midpoint(x) for x in X)]
         Ac, Bc, _, _, _ = self.affine(self.pc.compute(C))
         g = _iadd(Ac, _imul(Bc, iv_forward(self.N, Wiv, C), IV_PREC), IV_PREC)
-        J = iv_jacobian(self.N, Wiv, X)
+        J = iv_jacobian(self.N, Wiv, X, pre)
+        hessian = {}             # d2B/dx_i dx_k = d2B/dx_k dx_i: each evaluated once
         for k, row in enumerate(self.second):
             dA = dBb = _ZERO
             for i, (ddB, dF0, dF1) in enumerate(row):
-                H = iv_eval(ddB, pw)
+                if (i, k) not in hessian:
+                    hessian[(i, k)] = hessian[(k, i)] = iv_eval(ddB, pw)
+                H = hessian[(i, k)]
                 dA = _iadd(dA, _iadd(_imul(H, F0s[i], IV_PREC), _imul(D[i], iv_eval(dF0, pw), IV_PREC),
                                      IV_PREC), IV_PREC)
                 dBb = _iadd(dBb, _iadd(_imul(H, F1s[i], IV_PREC), _imul(D[i], iv_eval(dF1, pw), IV_PREC),
@@ -1026,13 +1032,14 @@ class LeafTests:
             hi = iv_eval(g, pw.compute(X))[1]
             return None if libmp.mpf_sign(hi) < 0 else f"upper(g_{j}(X)) = {libmp.to_str(hi, 8)} is not < 0"
         pw = self.pc.compute(X)
-        U = iv_forward(self.N, Wiv, X)
+        pre = iv_preactivations(self.N, Wiv, X)
+        U = iv_forward(self.N, Wiv, X, pre)
         if reason == "cond":
             A, Bb, D, F0s, F1s = self.affine(pw)
             lo = _iadd(A, _imul(Bb, U, IV_PREC), IV_PREC)[0]
             if libmp.mpf_sign(lo) > 0:
                 return None
-            mv = self.cond_mean_value(X, Wiv, pw, Bb, D, F0s, F1s, U)
+            mv = self.cond_mean_value(X, Wiv, pw, Bb, D, F0s, F1s, U, pre)
             if libmp.mpf_sign(mv) > 0:
                 return None
             return (f"lower(A + Bb*U) = {libmp.to_str(lo, 8)} and its mean-value form "

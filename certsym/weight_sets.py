@@ -79,7 +79,7 @@ def outer_radii(core_lo, core_hi, mu, sd, grow: float, cap: float = 8.0) -> list
 
 
 def grow_union(tests, bnn, root, core, sens, log, max_boxes: int, deadline: float,
-               grow: float = 1.1, max_pieces: int = 48, leaf_budget: int = 250_000,
+               leaf_budget: int, grow: float = 1.1, max_pieces: int = 48,
                max_depth: int = 6):
     """Verified disjoint boxes outside the core (core = (lo, hi, cover)); see the module text.
     Returns [(lo, hi, cover)] (the core not included)."""
@@ -134,7 +134,7 @@ def _disjoint(lo, hi, boxes) -> bool:
 
 
 def sampled_boxes(tests, bnn, root, delta: Fraction, count: int, rng, log, max_boxes: int,
-                  deadline: float, leaf_budget: int = 250_000, max_pieces: int = 48,
+                  deadline: float, leaf_budget: int, max_pieces: int = 48,
                   avoid=()):
     """The paper's Algorithm 1, made sound: boxes w' +- delta*sigma at posterior samples w',
     kept when verified and disjoint from the boxes kept before. Returns [(lo, hi, cover)]."""

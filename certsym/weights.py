@@ -659,8 +659,8 @@ def extend_weights(cert, section, stats, system, bnn, weight_set: str = "union",
     from . import weight_sets as WS
     t0 = time.time()
     if leaf_budget is None:
-        # the checker's mean-value test costs about n^4 per leaf: about 30 s of checking
-        leaf_budget = int(250_000 * (3 / max(system.n, 3)) ** 4)
+        # about 10 s of checking in all (measured: 0.24 ms per leaf in 2-D, 0.37 ms in 4-D)
+        leaf_budget = int(40_000 * (3 / max(system.n, 3)) ** 2)
     target = section["target"]
     tests = _tests(cert, system, target)
     root = cover_root(system)
@@ -675,7 +675,8 @@ def extend_weights(cert, section, stats, system, bnn, weight_set: str = "union",
         log("  no leaf needs the network: nothing to gain from more boxes")
         return section, stats
     mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
-    if box_mass_lower(lo, hi, mu, sd) > 1 - Fraction(1, 10**6):
+    mass = box_mass_lower(lo, hi, mu, sd)
+    if mass > 1 - Fraction(1, 10**6):
         log("  the first box has mass > 1 - 1e-6: not worth more boxes")
         return section, stats
     deadline = t0 + budget
@@ -689,8 +690,6 @@ def extend_weights(cert, section, stats, system, bnn, weight_set: str = "union",
                                  avoid=[(lo, hi, None)])
     else:
         raise CertsymError(f"unknown weight set {weight_set!r} (union or sampled)")
-    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
-    mass = box_mass_lower(lo, hi, mu, sd)
     for lo_v, hi_v, _ in extra:
         mass += box_mass_lower(lo_v, hi_v, mu, sd)
     claimed = short_lower(mass)

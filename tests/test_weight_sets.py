@@ -120,7 +120,7 @@ def test_sampled_boxes_algorithm1_are_disjoint_and_verified(union):
     avoid = [([Fraction(v) for v in core["lo"]], [Fraction(v) for v in core["hi"]], None)]
     import time
     kept = WS.sampled_boxes(tests, bnn, root, Fraction(1, 2), 30, np.random.default_rng(0), quiet,
-                            100_000, time.time() + 20, avoid=avoid)
+                            100_000, time.time() + 20, leaf_budget=100_000, avoid=avoid)
     assert kept, "no sampled box verified"
     for a, b in itertools.combinations([(lo, hi) for lo, hi, _ in kept] + [a[:2] for a in avoid], 2):
         assert not _interiors_meet(a, b)
