@@ -5,6 +5,7 @@ deep copy. Only the checker under test must not import the generator; these test
 """
 
 import copy
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -17,9 +18,9 @@ import flint
 import numpy as np
 import pytest
 
-from certsym import checker
 from certsym import polynomial as Pm
 from certsym import weights as Wt
+from certsym.checker import Malformed, arithmetic, network, problem, provenance, verdict
 from certsym.checker import check_certificate, main
 from certsym.controller import BNN
 from certsym.pipeline import certify_barrier
@@ -423,18 +424,18 @@ def test_npz_comparison_on_benchmarks(name):
     s = load_system(str(BENCH / f"{name}.toml"))
     bnn = BNN.load(s.weights_path, s.n)
     net = Wt.network_json(bnn)
-    N = checker.parse_network(net, s.n)
+    N = network.parse_network(net, s.n)
     assert [[p, k] for p, k in N.bayes] == [[p, k] for p, k in bnn.bayes_index]
     reasons = []
-    checker._check_npz(N, str(s.weights_path), reasons)
+    provenance.check_npz(N, str(s.weights_path), reasons)
     assert reasons == []
     if net["fixed_layer"] is not None:
         net["fixed_layer"]["b"][0] = q(Fraction(net["fixed_layer"]["b"][0]) + 1)
-        checker._check_npz(checker.parse_network(net, s.n), str(s.weights_path), reasons)
+        provenance.check_npz(network.parse_network(net, s.n), str(s.weights_path), reasons)
         assert reasons and "mb differs" in reasons[0]
         net["fixed_layer"] = None
-        with pytest.raises(checker.Malformed):  # W_0 has 4 rows, not 2
-            checker.parse_network(net, s.n)
+        with pytest.raises(Malformed):  # W_0 has 4 rows, not 2
+            network.parse_network(net, s.n)
 
 
 # ----------------------------------------------------------------------------- robustness
@@ -476,27 +477,12 @@ def test_junk_in_the_weights_section_never_crashes(cert):
 
 def test_no_lie_bounding_box_rejects(cert):
     """The checker's own Lie bounding box is required (a polys domain has none)."""
-    P = build_problem(cert)
+    P = problem.build(cert)
     reasons, info = [], {}
-    checker._check_weights(cert, P, reasons, info)
+    verdict.check_weights(cert, P, reasons, info)
     assert reasons == [] and info["mass_claim"] == cert["weights"]["mass_lower_bound"]
-    P.bbox = None
-    with pytest.raises(checker.Malformed, match="needs the Lie bounding box"):
-        checker._check_weights(cert, P, reasons, info)
-
-
-def build_problem(c):
-    """The checker's Problem for a certificate (as _check builds it)."""
-    barrier = c["barrier"]
-    P = checker._system(barrier["system"])
-    checker._sets(P, barrier, [])
-    S = P.S
-    P.gamma = Fraction(barrier["gamma"])
-    P.p = S.poly(S.parse_poly(barrier["p"], "p"))
-    P.B = S.poly(S.parse_poly(barrier["B"], "B"))
-    P.dB = [P.B.derivative(i) for i in range(S.n)]
-    checker._models(P, barrier, [], checker.BOX_BUDGET)
-    return P
+    with pytest.raises(Malformed, match="needs the Lie bounding box"):
+        verdict.check_weights(cert, dataclasses.replace(P, bbox=None), reasons, info)
 
 
 # ----------------------------------------------------------------------------- interval kernels
@@ -508,24 +494,24 @@ def test_interval_polynomial_encloses_exact_values():
         terms = {(i, j): Fraction(rng.randint(-9, 9), rng.choice([1, 3, 7, 10, 2**40 + 1]))
                  for i in range(5) for j in range(5) if i + j <= 5 and rng.random() < 0.6}
         poly = ctx.from_dict({m: flint.fmpq(c.numerator, c.denominator) for m, c in terms.items() if c})
-        pw = checker.Powers()
-        compiled = checker.iv_poly(poly, pw)
+        pw = arithmetic.Powers()
+        compiled = arithmetic.iv_poly(poly, pw)
         box = []
         for _ in range(2):
             a = Fraction(rng.randint(-30, 30), rng.choice([7, 10, 3]))
             box.append((a, a + Fraction(rng.randint(0, 30), rng.choice([7, 10, 3]))))
-        X = [checker.span_interval(a, b) for a, b in box]
-        lo, hi = (checker._frac(e) for e in checker.iv_eval(compiled, pw.compute(X)))
+        X = [arithmetic.span_interval(a, b) for a, b in box]
+        lo, hi = (arithmetic.frac(e) for e in arithmetic.iv_eval(compiled, pw.compute(X)))
         points = list(itertools.product(*box))
         points += [tuple(a + (b - a) * Fraction(rng.randint(0, 16), 16) for a, b in box) for _ in range(10)]
         for x in points:
             v = sum(c * x[0] ** i * x[1] ** j for (i, j), c in terms.items())
             assert lo <= v <= hi, (trial, x)
     # even powers: the exact range, 0 included when the box straddles 0
-    pw = checker.Powers()
-    sq = checker.iv_poly(ctx.from_dict({(2, 0): 1}), pw)
-    lo, hi = (checker._frac(e) for e in checker.iv_eval(sq, pw.compute([checker.span_interval(Fraction(-1, 2), Fraction(1, 4)),
-                                                                        checker.span_interval(Fraction(0), Fraction(0))])))
+    pw = arithmetic.Powers()
+    sq = arithmetic.iv_poly(ctx.from_dict({(2, 0): 1}), pw)
+    lo, hi = (arithmetic.frac(e) for e in arithmetic.iv_eval(sq, pw.compute([arithmetic.span_interval(Fraction(-1, 2), Fraction(1, 4)),
+                                                                        arithmetic.span_interval(Fraction(0), Fraction(0))])))
     assert lo == 0 and hi == Fraction(1, 4)
 
 
@@ -537,17 +523,17 @@ def test_interval_network_encloses_exact_values():
                     "W_1": [[rq()] for _ in range(4)], "b_1": [rq()]},
            "std": {"W_0": [["0", "1/4", "0", "0"], ["0"] * 4, ["0"] * 4], "b_0": ["0", "0", "1/3", "0"],
                    "W_1": [["0"], ["1/2"], ["0"], ["0"]], "b_1": ["1/10"]}}
-    N = checker.parse_network(net, 2)
+    N = network.parse_network(net, 2)
     assert N.bayes == [("W_0", 1), ("b_0", 2), ("W_1", 1), ("b_1", 0)]
-    mean = {p: [Fraction(v) for v in N.mean[p]] for p in checker.PARAMS}
+    mean = {p: [Fraction(v) for v in N.mean[p]] for p in network.PARAMS}
     r = Fraction(3, 2)
     lo = [mean[p][k] - r * N.std[p][k] for p, k in N.bayes]
     hi = [mean[p][k] + r * N.std[p][k] for p, k in N.bayes]
-    Wiv = checker.iv_network(N, lo, hi)
+    Wiv = network.iv_network(N, lo, hi)
     relu = lambda v: max(v, 0)  # noqa: E731
 
     def exact(x, w):
-        prm = {p: list(mean[p]) for p in checker.PARAMS}
+        prm = {p: list(mean[p]) for p in network.PARAMS}
         for (p, k), v in zip(N.bayes, w):
             prm[p][k] = v
         mW, mb = N.fixed
@@ -560,8 +546,8 @@ def test_interval_network_encloses_exact_values():
         for _ in range(2):
             a = Fraction(rng.randint(-20, 20), 10)
             box.append((a, a + Fraction(rng.randint(0, 10), 10)))
-        U = checker.iv_forward(N, Wiv, [checker.span_interval(a, b) for a, b in box])
-        ulo, uhi = checker._frac(U[0]), checker._frac(U[1])
+        U = network.iv_forward(N, Wiv, [arithmetic.span_interval(a, b) for a, b in box])
+        ulo, uhi = arithmetic.frac(U[0]), arithmetic.frac(U[1])
         for x in itertools.product(*box):
             for w in itertools.product(*zip(lo, hi)):
                 assert ulo <= exact(x, w) <= uhi, (trial, x, w)
@@ -573,11 +559,11 @@ def test_interval_network_encloses_exact_values():
 
 def test_rational_enclosure_is_outward():
     for v in (Fraction(1, 3), Fraction(-1, 3), Fraction(1, 10), Fraction(2**60 + 1), Fraction(-7, 2**80 * 3)):
-        a, b = checker.rat_interval(v)
-        assert checker._frac(a) <= v <= checker._frac(b)
-        assert checker._frac(a) < checker._frac(b)
-    a, b = checker.rat_interval(Fraction(3, 8))
-    assert checker._frac(a) == checker._frac(b) == Fraction(3, 8)
+        a, b = arithmetic.rat_interval(v)
+        assert arithmetic.frac(a) <= v <= arithmetic.frac(b)
+        assert arithmetic.frac(a) < arithmetic.frac(b)
+    a, b = arithmetic.rat_interval(Fraction(3, 8))
+    assert arithmetic.frac(a) == arithmetic.frac(b) == Fraction(3, 8)
 
 
 # ----------------------------------------------------------------------------- helpers

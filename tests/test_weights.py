@@ -21,6 +21,7 @@ def iv_prec(bits):
         iv.prec = old
 
 from certsym import polynomial as P
+from certsym.checker import arithmetic, check_certificate, cover, network
 from certsym import weights as Wt
 from certsym.controller import BNN
 from certsym.pipeline import certify_barrier
@@ -204,7 +205,6 @@ def test_network_route_tampering_rejected(lds_network, tamper):
 def test_network_jacobian_encloses_finite_differences(name):
     """Both interval derivatives of the network (numpy and the checker's mpmath) contain
     central differences at random points and weights of the box (away from relu kinks)."""
-    from certsym import checker as C
     s = load_system(BENCH / f"{name}.toml")
     bnn = BNN.load(s.weights_path, s.n)
     W = Wt.weight_box(bnn, Fraction(1))
@@ -214,12 +214,12 @@ def test_network_jacobian_encloses_finite_differences(name):
     hi = lo + 0.2
     J = Wt.network_jacobian(bnn, W, lo, hi)
     cert = {"weights": {"network": Wt.network_json(bnn)}}
-    N = C.parse_network(cert["weights"]["network"], s.n)
+    N = network.parse_network(cert["weights"]["network"], s.n)
     mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
-    Wiv = C.iv_network(N, [m - s_ for m, s_ in zip(mu, sd)], [m + s_ for m, s_ in zip(mu, sd)])
+    Wiv = network.iv_network(N, [m - s_ for m, s_ in zip(mu, sd)], [m + s_ for m, s_ in zip(mu, sd)])
     for b in range(len(lo)):
-        X = [C.span_interval(Fraction(a), Fraction(c)) for a, c in zip(lo[b], hi[b])]
-        Jc = C.iv_jacobian(N, Wiv, X)
+        X = [arithmetic.span_interval(Fraction(a), Fraction(c)) for a, c in zip(lo[b], hi[b])]
+        Jc = network.iv_jacobian(N, Wiv, X)
         for _ in range(20):
             w = rng.uniform(bnn.mean_vector() - bnn.std_vector(), bnn.mean_vector() + bnn.std_vector())
             params = bnn.params_from_vector(w)
@@ -238,7 +238,6 @@ def test_mean_value_forms_are_sound_and_used(lds_full):
     real certificate, some leaves are discharged only by the mean-value form, and the
     checker's own mean-value test accepts them."""
     s, bnn, cert, stats = lds_full
-    from certsym import checker as C
     lie = [P.from_sympy(g, s.xs) for g in s.lie_region()[0]]
     tests = Wt.LeafTests(cert["barrier"], s.n, lie, "state-wise")
     box0 = cert["weights"]["boxes"][0]
@@ -263,11 +262,11 @@ def test_mean_value_forms_are_sound_and_used(lds_full):
     # checker (its own mpmath mean-value test) accepts them all
     cover = box0["cover"]
     bbox = [(Fraction(a), Fraction(b)) for a, b in cover["root"]]
-    leaves = C.parse_cover(cover, bbox, s.n, len(lie), "state-wise", "cover")
+    leaves = cover.parse_cover(cover, bbox, s.n, len(lie), "state-wise", "cover")
     cond = [X for X, reason in leaves if reason == "cond"]
     l = np.array([[float(c[0]) for c in X] for X in cond])
     h = np.array([[float(c[1]) for c in X] for X in cond])
     a, b = tests.affine_parts(l, h)
     nat = Wt.iadd(a, Wt.imul(b, Wt.network_range(bnn, W, l, h)))[0]
     assert (nat <= 0).sum() > 0
-    assert C.check_certificate(cert)["verdict"] == "ACCEPT"
+    assert check_certificate(cert)["verdict"] == "ACCEPT"

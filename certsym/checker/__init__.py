@@ -1,0 +1,7 @@
+"""certsym.checker: the independent, trusted checker (docs/CERTIFICATE.md), the whole trusted
+base. It imports nothing else from certsym (only the standard library, sympy, mpmath,
+python-flint, numpy); one module per claim kind, on values.py (readers) and arithmetic.py."""
+
+from .arithmetic import is_psd  # noqa: F401
+from .values import Malformed  # noqa: F401
+from .verdict import check_certificate, main  # noqa: F401  (the public names)

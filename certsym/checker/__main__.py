@@ -1,0 +1,3 @@
+from .verdict import main
+
+raise SystemExit(main())

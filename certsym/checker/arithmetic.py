@@ -1,0 +1,210 @@
+"""The checker's one trusted arithmetic (docs/CERTIFICATE.md, "Arithmetic"): exact rational
+polynomials (python-flint), the exact PSD test, and ONE outward-rounded interval type: a pair of
+raw mpmath mpf values combined only by mpmath.libmp.libmpi (lo rounded down, hi up); rationals
+enter with their ends rounded outward. The working precisions are set here and nowhere else."""
+
+import functools
+import math
+from fractions import Fraction
+
+import flint
+import mpmath.libmp as libmp
+import numpy as np
+import sympy
+from mpmath.libmp import libmpi
+
+from .values import Malformed
+
+IV_PREC = 53  # bits of every interval evaluation (covers, remainder claims)
+SIGN_PRECS = (53, 113, 333, 1000)  # precisions tried, in turn, to decide the sign of a constant
+MASS_PREC = 128  # arb working precision of the mass bound
+
+iadd, isub, imul, ipow = libmpi.mpi_add, libmpi.mpi_sub, libmpi.mpi_mul, libmpi.mpi_pow_int
+ZERO = (libmp.fzero, libmp.fzero)
+ONE = (libmp.fone, libmp.fone)
+FUNCTIONS = {sympy.sin: libmpi.mpi_sin, sympy.cos: libmpi.mpi_cos, sympy.tan: libmpi.mpi_tan, sympy.exp: libmpi.mpi_exp}
+
+
+def rat_interval(q: Fraction, prec: int = IV_PREC) -> tuple:
+    """[round_down(q), round_up(q)] at prec bits: it contains q."""
+    p, d = q.numerator, q.denominator
+    return libmp.from_rational(p, d, prec, libmp.round_floor), libmp.from_rational(p, d, prec, libmp.round_ceiling)
+
+
+def span_interval(a: Fraction, b: Fraction) -> tuple:
+    """[round_down(a), round_up(b)]: it contains [a, b]."""
+    return rat_interval(a)[0], rat_interval(b)[1]
+
+
+def frac(x) -> Fraction:
+    """The exact value of a finite raw mpf."""
+    return Fraction(*libmp.to_rational(x))
+
+
+def ends(x: tuple) -> list:
+    """The exact end points of an interval as Fractions, None for +-inf and nan."""
+    return [None if t in (libmp.finf, libmp.fninf, libmp.fnan) else frac(t) for t in x]
+
+
+def inside(x: tuple, lo: Fraction, hi: Fraction) -> bool:
+    a, b = ends(x)
+    return a is not None and b is not None and lo <= a and b <= hi
+
+
+def midpoint(x: tuple):
+    """A point of the interval x = (a, b): (a + b) / 2 rounded to nearest lies in [a, b]."""
+    return libmp.mpf_shift(libmp.mpf_add(x[0], x[1], IV_PREC + 1, libmp.round_nearest), -1)
+
+
+def mean_value_form(fc: tuple, G: list, X: list, C: list) -> tuple:
+    """fc + sum_k G_k (X_k - C_k): with fc enclosing f(c) and G_k enclosing df/dx_k on X (or
+    its Clarke generalized gradient), this encloses f on X (docs/CERTIFICATE.md, proof A)."""
+    for g, x, c in zip(G, X, C):
+        fc = iadd(fc, imul(g, isub(x, c, IV_PREC), IV_PREC), IV_PREC)
+    return fc
+
+
+def relu(z: tuple) -> tuple:
+    a, b = z
+    return (a if libmp.mpf_sign(a) >= 0 else libmp.fzero, b if libmp.mpf_sign(b) >= 0 else libmp.fzero)
+
+
+def drelu(z: tuple) -> tuple:
+    """The range of relu' over z, Clarke's generalized gradient where z contains 0:
+    [1, 1], [0, 0] or [0, 1] (docs/CERTIFICATE.md, proof A)."""
+    if libmp.mpf_sign(z[0]) > 0:
+        return ONE
+    return ZERO if libmp.mpf_sign(z[1]) < 0 else (libmp.fzero, libmp.fone)
+
+
+def compile_expr(e, index: dict, prec: int = IV_PREC):
+    """A function X -> interval enclosing the sympy expression e (checked by
+    expressions.check_tree), X a list of intervals indexed by index[symbol]."""
+    if e.is_Symbol:
+        i = index[e]
+        return lambda X: X[i]
+    if e.is_Rational:
+        c = rat_interval(Fraction(int(e.p), int(e.q)), prec)
+        return lambda X: c
+    if e in (sympy.pi, sympy.E):
+        c = libmpi.mpi_pi(prec) if e == sympy.pi else libmpi.mpi_exp(ONE, prec)
+        return lambda X: c
+    if type(e) in FUNCTIONS:
+        g, a = FUNCTIONS[type(e)], compile_expr(e.args[0], index, prec)
+        return lambda X: g(a(X), prec)
+    if isinstance(e, (sympy.Add, sympy.Mul)):
+        op = iadd if isinstance(e, sympy.Add) else imul
+        fs = [compile_expr(a, index, prec) for a in e.args]
+        return lambda X: functools.reduce(lambda s, f: op(s, f(X), prec), fs[1:], fs[0](X))
+    if isinstance(e, sympy.Pow) and e.exp.is_Rational and e.exp.q in (1, 2):
+        b, k = compile_expr(e.base, index, prec), int(e.exp.p)
+        if e.exp.q == 1:
+            return lambda X: ipow(b(X), k, prec)
+        return lambda X: ipow(libmpi.mpi_sqrt(b(X), prec), k, prec)  # raises below 0
+    raise Malformed(f"cannot evaluate {e} in interval arithmetic")
+
+
+def constant_sign(e) -> int | None:
+    """Sign of a real constant expression, decided rigorously; None if undecided."""
+    if e.is_Rational:
+        return (e.p > 0) - (e.p < 0)
+    for prec in SIGN_PRECS:
+        try:
+            a, b = ends(compile_expr(e, {}, prec)([]))
+        except (ArithmeticError, ValueError):
+            continue
+        if a is not None and a > 0:
+            return 1
+        if b is not None and b < 0:
+            return -1
+    return None
+
+
+def is_psd(Q) -> bool:
+    """Exact test that a square symmetric rational matrix is positive semidefinite: LDL^T with
+    diagonal pivoting, fraction-free on Q scaled to integers. After k pivots the working matrix
+    is M_k > 0 (the pivot block's determinant, Bareiss/Sylvester) times the Schur complement, so
+    it stays integral (the division by the previous pivot is exact) with the signs of LDL^T. A
+    negative pivot: not PSD; a zero pivot needs a zero row (the index is dropped)."""
+    m = len(Q)
+    if any(len(row) != m for row in Q) or any(Q[i][j] != Q[j][i] for i in range(m) for j in range(i)):
+        return False
+    if m == 0:
+        return True
+    den = math.lcm(*(x.denominator for row in Q for x in row))
+    A = np.array([[flint.fmpz(x.numerator * (den // x.denominator)) for x in row] for row in Q], dtype=object)
+    prev = flint.fmpz(1)
+    while A.shape[0]:
+        d = A.diagonal()
+        if any(x < 0 for x in d):
+            return False
+        keep = [i for i, x in enumerate(d) if x != 0]
+        if len(keep) < len(d):
+            if any(A[i, j] != 0 for i, x in enumerate(d) if x == 0 for j in range(len(d))):
+                return False
+            A = A[np.ix_(keep, keep)]
+            if not keep:
+                return True
+        p, col = A[0, 0], A[1:, 0]
+        A = (p * A[1:, 1:] - np.outer(col, col)) // prev
+        prev = p
+    return True
+
+
+class Space:
+    """The n states: sympy symbols, and exact polynomials in them as python-flint fmpq_mpoly."""
+
+    def __init__(self, names: list):
+        self.names, self.n = names, len(names)
+        self.syms = [sympy.Symbol(s) for s in names]
+        self.by_name = dict(zip(names, self.syms))
+        self.ctx = flint.fmpq_mpoly_ctx.get(("x", self.n), "degrevlex")
+        self.x = self.ctx.gens()
+
+    def poly(self, terms: dict):
+        return self.ctx.from_dict({m: flint.fmpq(c.numerator, c.denominator) for m, c in terms.items() if c})
+
+    def const(self, c: Fraction):
+        return self.poly({(0,) * self.n: c})
+
+    def monomial(self, m: tuple) -> str:
+        return "*".join(n if k == 1 else f"{n}^{k}" for n, k in zip(self.names, m) if k) or "1"
+
+
+# ------------------------------------------------------------------ kernel: performance only
+# Polynomials compiled once; each power X_i^k a leaf needs computed once per leaf and shared by
+# all terms (the same value as term by term). Other performance-only choices are marked
+# `kernel:` where they stand (network.py: zero products skipped; cover.py: Hessian, order).
+
+class Powers:
+    """The power ranges X_i^k one leaf test needs (mpi_pow_int: exact, even powers >= 0)."""
+
+    def __init__(self):
+        self.pairs, self.slot = [], {}
+
+    def index(self, i: int, k: int) -> int:
+        if (i, k) not in self.slot:
+            self.slot[(i, k)] = len(self.pairs)
+            self.pairs.append((i, k))
+        return self.slot[(i, k)]
+
+    def compute(self, X: list) -> list:
+        return [X[i] if k == 1 else ipow(X[i], k, IV_PREC) for i, k in self.pairs]
+
+
+def iv_poly(poly, powers: Powers) -> list:
+    """Compile an exact fmpq_mpoly into [(coefficient interval, power slots)], terms sorted by
+    exponent vector (the order of the certificate's POLY lists), zero coefficients dropped."""
+    terms = sorted((tuple(int(e) for e in m), Fraction(int(c.p), int(c.q))) for m, c in poly.to_dict().items())
+    return [(rat_interval(c), tuple(powers.index(i, k) for i, k in enumerate(m) if k)) for m, c in terms if c]
+
+
+def iv_eval(terms: list, pw: list) -> tuple:
+    """Natural interval extension: 0 + sum over terms of ((c * X_i1^k1) * X_i2^k2) * ..."""
+    acc = ZERO
+    for c, slots in terms:
+        t = c
+        for s in slots:
+            t = imul(t, pw[s], IV_PREC)
+        acc = iadd(acc, t, IV_PREC)
+    return acc

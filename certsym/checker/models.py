@@ -1,0 +1,78 @@
+"""Taylor-remainder claims (docs/CERTIFICATE.md, "`barrier` claims", MODEL): each model box
+contains the Lie bounding box, and for all x in it f0(x) - F0(x) and f1(x) - F1(x) lie in the
+claimed intervals: exactly when the difference is identically zero, otherwise by interval
+bisection with a mean-value form (verify_range)."""
+
+import collections
+
+import mpmath.libmp as libmp
+import sympy
+
+from .arithmetic import IV_PREC, compile_expr, ends, inside, mean_value_form, midpoint, span_interval
+from .problem import Problem
+from .values import terms_to_expr
+
+BOX_BUDGET = 200_000  # boxes one remainder claim may use before it is rejected
+BFS_BOXES = 4096  # of which the first are taken breadth first
+
+
+def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET) -> str | None:
+    """Prove lo <= e(x) <= hi for all x in box; None if proven, else why not. Bisection of the
+    widest coordinate e depends on, breadth first for BFS_BOXES boxes (counterexamples early),
+    then depth first (thin boxes). A box is done when the natural extension e(X) or the
+    mean-value form at its midpoint m lies in [lo, hi]; e(m) outside it is a counterexample."""
+    index = {s: i for i, s in enumerate(syms)}
+    used = [i for i, s in enumerate(syms) if s in e.free_symbols]
+    f = compile_expr(e, index)
+    grads = [(i, compile_expr(sympy.diff(e, syms[i]), index)) for i in used]
+    queue = collections.deque([[span_interval(a, b) for a, b in box]])
+    count = 0
+    while queue:
+        count += 1
+        if count > budget:
+            return f"not proven within {budget} boxes"
+        X = queue.popleft() if count <= BFS_BOXES else queue.pop()
+        mid = [midpoint(x) for x in X]
+        M = [(m, m) if i in used else X[i] for i, m in enumerate(mid)]
+        where = lambda: "(" + ", ".join(f"{s}={libmp.to_str(m, 8)}" for s, m in zip(syms, mid)) + ")"  # noqa
+        try:
+            fm = f(M)
+            a, b = ends(fm)
+            if (a is not None and a > hi) or (b is not None and b < lo):
+                return f"false at {where()}: value in [{libmp.to_str(fm[0], 8)}, {libmp.to_str(fm[1], 8)}]"
+            proven = inside(f(X), lo, hi)  # natural interval extension
+            if not proven and used:  # mean-value form
+                G = [g(X) for _, g in grads]
+                proven = inside(mean_value_form(fm, G, [X[i] for i in used], [M[i] for i in used]), lo, hi)
+        except (ArithmeticError, ValueError):
+            proven = False  # e.g. sqrt of a negative part or a pole: split further
+        if proven:
+            continue
+        if not used:
+            return f"cannot enclose the constant {e}"
+        k = max(used, key=lambda i: libmp.to_float(libmp.mpf_sub(X[i][1], X[i][0], IV_PREC)))
+        (a, b), m = X[k], mid[k]
+        if not (libmp.mpf_lt(a, m) and libmp.mpf_lt(m, b)):
+            return f"cannot enclose near {where()}"
+        queue.extend([X[:k] + [(a, m)] + X[k + 1:], X[:k] + [(m, b)] + X[k + 1:]])
+    return None
+
+
+def check_models(P: Problem, budget: int = BOX_BUDGET) -> list:
+    """The remainder claims of every dynamics model."""
+    S, out = P.S, []
+    for i, m in enumerate(P.models):
+        what = f"dynamics_models[{i}] ({m.state})"
+        if P.bbox is not None and any(a > c or b < d for (a, b), (c, d) in zip(m.box, P.bbox)):
+            out.append(f"{what}: box does not contain the Lie bounding box {[[str(c), str(d)] for c, d in P.bbox]}")
+        for part, f, terms, (lo, hi) in (("f0", m.f0, m.terms0, m.R0), ("f1", m.f1, m.terms1, m.R1)):
+            d = f - terms_to_expr(terms, S.syms)
+            label = f"{what}: {part} - {part.upper()} in [{lo}, {hi}]"
+            if sympy.expand(d) == 0:
+                if not lo <= 0 <= hi:
+                    out.append(f"{label} fails: the difference is 0")
+            elif P.bbox is None:
+                out.append(f"{label}: not exact, and the Lie region has no bounding box")
+            elif why := verify_range(d, S.syms, m.box, lo, hi, budget):
+                out.append(f"{label} not verified: {why}")
+    return out

@@ -1,0 +1,192 @@
+"""The network and the weight set W (docs/CERTIFICATE.md, "`weights` (phase 2)"): reading the
+exact parameters and the Bayesian index; the boxes of W (radius, inner radius, disjoint
+interiors) and the Gaussian mass of W in arb (python-flint), z = (bound - mu_k)/(sigma_k sqrt 2);
+the interval forward pass and Jacobian of pi_w over a leaf and a weight box (proof A)."""
+
+import collections
+import decimal
+import itertools
+from fractions import Fraction
+
+import flint
+
+from .arithmetic import IV_PREC, MASS_PREC, ZERO, drelu, iadd, imul, rat_interval, relu, span_interval
+from .values import Malformed, dct, lst, rat
+
+PARAMS = ("W_0", "b_0", "W_1", "b_1")
+
+
+# Exact parameters (flat, row-major) of u = h1 W_1 + b_1, h1 = relu(h0 W_0 + b_0), h0 = relu(x mW
+# + mb) with a fixed layer (mW rows, mb), else x; bayes: the entries with std > 0, mu, sd theirs.
+Network = collections.namedtuple("Network", "fixed mean std shape n_in bayes mu sd")
+
+
+def _matrix(v, what: str, rows: int | None, cols: int | None) -> list:
+    """rows x cols rationals (cols None: as many as the first row has), not empty."""
+    v = lst(v, what, rows)
+    cols = len(lst(v[0], f"{what}[0]")) if v and cols is None else cols
+    if not v or cols < 1:
+        raise Malformed(f"{what}: expected a non-empty matrix")
+    return [[rat(s, f"{what}[{i}][{j}]") for j, s in enumerate(lst(row, f"{what}[{i}]", cols))]
+            for i, row in enumerate(v)]
+
+
+def _vector(v, what: str, n: int) -> list:  # n >= 1 rationals
+    return [rat(s, f"{what}[{i}]") for i, s in enumerate(lst(v, what, n))]
+
+
+def parse_network(v, n: int) -> Network:
+    """weights.network: shapes consistent with the n states, rational entries, std >= 0."""
+    v = dct(v, "weights.network", ("fixed_layer", "mean", "std"))
+    fixed = None
+    if v["fixed_layer"] is not None:
+        fl = dct(v["fixed_layer"], "weights.network.fixed_layer", ("W", "b"))
+        W = _matrix(fl["W"], "weights.network.fixed_layer.W", n, None)
+        fixed = (W, _vector(fl["b"], "weights.network.fixed_layer.b", len(W[0])))
+    n_in = n if fixed is None else len(fixed[1])
+    parts, shape = {}, {}
+    for part in ("mean", "std"):
+        d, w = dct(v[part], f"weights.network.{part}", PARAMS), f"weights.network.{part}"
+        W0 = _matrix(d["W_0"], f"{w}.W_0", n_in, shape["W_0"][1] if "W_0" in shape else None)
+        H = len(W0[0])
+        arrays = {"W_0": W0, "b_0": [_vector(d["b_0"], f"{w}.b_0", H)],
+                  "W_1": _matrix(d["W_1"], f"{w}.W_1", H, 1), "b_1": [_vector(d["b_1"], f"{w}.b_1", 1)]}
+        shape.update({"W_0": (n_in, H), "b_0": (H,), "W_1": (H, 1), "b_1": (1,)})
+        parts[part] = {p: [q for row in a for q in row] for p, a in arrays.items()}
+    if bad := [p for p in PARAMS if any(s < 0 for s in parts["std"][p])]:
+        raise Malformed(f"weights.network.std.{bad[0]}: negative standard deviation")
+    bayes = [(p, k) for p in PARAMS for k, s in enumerate(parts["std"][p]) if s > 0]
+    return Network(fixed, parts["mean"], parts["std"], shape, n_in, bayes,
+                   [parts["mean"][p][k] for p, k in bayes], [parts["std"][p][k] for p, k in bayes])
+
+
+def parse_boxes(N: Network, boxes, reasons: list) -> list:
+    """weights.boxes -> [(lo, hi)]: lo <= hi, exactly mean -+ r*std with a radius, containing
+    mean -+ r*std with an inner radius, pairwise disjoint interiors."""
+    K, out, mu, sd = len(N.bayes), [], N.mu, N.sd
+    for b, box in enumerate(lst(boxes, "weights.boxes")):
+        wb = f"weights.boxes[{b}]"
+        box = dct(box, wb, ("lo", "hi", "cover"))
+        lo, hi = ([rat(s, f"{wb}.{e}[{k}]") for k, s in enumerate(lst(box[e], f"{wb}.{e}", K))] for e in ("lo", "hi"))
+        bad = [k for k in range(K) if lo[k] > hi[k]]
+        if bad:
+            raise Malformed(f"{wb}: empty in Bayesian weight {bad[0]} (lo > hi)")
+        for key in [key for key in ("radius", "inner_radius") if key in box]:
+            r = rat(box[key], f"{wb}.{key}")
+            if r < 0:
+                raise Malformed(f"{wb}.{key} {r} < 0")
+            if key == "radius":
+                bad = [k for k in range(K) if lo[k] != mu[k] - r * sd[k] or hi[k] != mu[k] + r * sd[k]]
+                if bad:
+                    reasons.append(f"{wb}: lo, hi differ from mean -+ {r}*std at Bayesian weight {bad[0]}"
+                                   + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""))
+            elif bad := [k for k in range(K) if lo[k] > mu[k] - r * sd[k] or hi[k] < mu[k] + r * sd[k]]:
+                reasons.append(f"{wb}: does not contain mean -+ {r}*std at Bayesian weight {bad[0]}")
+        out.append((lo, hi))
+    if not out:
+        raise Malformed("weights.boxes: expected at least one box")
+    for a, b in itertools.combinations(range(len(out)), 2):
+        (la, ha), (lb, hb) = out[a], out[b]
+        if not any(ha[k] <= lb[k] or hb[k] <= la[k] for k in range(K)):
+            reasons.append(f"weights.boxes[{a}] and weights.boxes[{b}] overlap (their interiors intersect)")
+    return out
+
+
+def mass_lower(N: Network, boxes: list) -> Fraction:
+    """Lower endpoint of sum_boxes prod_k (erf(z_hi) - erf(z_lo)) / 2 in arb, each
+    (bound - mu_k) / sigma_k an exact fmpq."""
+    old = flint.ctx.prec
+    flint.ctx.prec = MASS_PREC
+    try:
+        sqrt2 = flint.arb(2).sqrt()
+
+        def z(q, m, s):  # (q - m) / (s sqrt 2), the quotient (q - m) / s exact
+            t = (q - m) / s
+            return flint.arb(flint.fmpq(t.numerator, t.denominator)) / sqrt2
+
+        total = flint.arb(0)
+        for lo, hi in boxes:
+            prod = flint.arb(1)
+            for a, b, m, s in zip(lo, hi, N.mu, N.sd):
+                prod *= (z(b, m, s).erf() - z(a, m, s).erf()) / 2
+            total += prod
+        man, exp = total.lower().man_exp()
+        return Fraction(int(man)) * Fraction(2) ** int(exp)
+    finally:
+        flint.ctx.prec = old
+
+
+def decimal_down(q: Fraction, sig: int = 20) -> str:
+    """max(q, 0) rounded down to sig significant digits, as a decimal string."""
+    if q <= 0:
+        return "0"
+    d = decimal.Context(prec=sig, rounding=decimal.ROUND_FLOOR).divide(q.numerator, q.denominator).normalize()
+    return f"{d:f}" if d.adjusted() >= -4 else f"{d:e}"
+
+
+def iv_network(N: Network, lo: list, hi: list) -> dict:
+    """Interval parameters of one weight box: [lo_k, hi_k] for Bayesian weight k, else the mean."""
+    out = {p: [rat_interval(q) for q in N.mean[p]] for p in PARAMS}
+    for (p, f), a, b in zip(N.bayes, lo, hi):
+        out[p][f] = span_interval(a, b)
+    if N.fixed is not None:
+        out["mW"] = [[rat_interval(q) for q in row] for row in N.fixed[0]]
+        out["mb"] = [rat_interval(q) for q in N.fixed[1]]
+    return out
+
+
+def iv_preactivations(N: Network, Wiv: dict, X: list) -> tuple:
+    """(z0, z1): the pre-activations mb + x mW of the fixed layer (None without one) and
+    b0_j + sum_i h0_i W0_ij of the hidden layer, h0 = relu(z0) or x."""
+    z0, h0 = None, X
+    if N.fixed is not None:
+        z0 = []
+        for k, z in enumerate(Wiv["mb"]):
+            for i, x in enumerate(X):
+                z = iadd(z, imul(x, Wiv["mW"][i][k], IV_PREC), IV_PREC)
+            z0.append(z)
+        h0 = [relu(z) for z in z0]
+    W0, b0 = Wiv["W_0"], Wiv["b_0"]
+    H, z1 = len(b0), []
+    for j in range(H):
+        z = b0[j]
+        for i, h in enumerate(h0):
+            z = iadd(z, imul(h, W0[i * H + j], IV_PREC), IV_PREC)
+        z1.append(z)
+    return z0, z1
+
+
+def iv_forward(N: Network, Wiv: dict, X: list, pre=None) -> tuple:
+    """U = b1 + sum_j relu(z1_j) W1_j over the leaf X and the weight box."""
+    _, z1 = pre or iv_preactivations(N, Wiv, X)
+    U = Wiv["b_1"][0]
+    for z, w1 in zip(z1, Wiv["W_1"]):
+        h = relu(z)
+        if h != ZERO:  # kernel: adding the product 0 would give U again
+            U = iadd(U, imul(h, w1, IV_PREC), IV_PREC)
+    return U
+
+
+def iv_jacobian(N: Network, Wiv: dict, X: list, pre=None) -> list:
+    """J_k containing the Clarke generalized gradient of pi_w in x_k on X, for every w in the
+    box: the chain rule through both layers with relu' in drelu (proof A)."""
+    n = len(X)
+    z0, z1 = pre or iv_preactivations(N, Wiv, X)
+    W0, W1, H = Wiv["W_0"], Wiv["W_1"], len(z1)
+    if z0 is not None:           # d h0_q / d x_k = relu'(z0_q) mW_kq
+        dh0 = [[imul(drelu(z), Wiv["mW"][k][q], IV_PREC) for k in range(n)] for q, z in enumerate(z0)]
+    J = [ZERO] * n
+    for j, z in enumerate(z1):
+        r = drelu(z)
+        if r == ZERO:            # kernel: the unit contributes exactly 0
+            continue
+        gain = imul(r, W1[j], IV_PREC)
+        for k in range(n):
+            if z0 is None:       # d h0_i / d x_k is 1 for i = k, else 0
+                t = W0[k * H + j]
+            else:
+                t = ZERO
+                for q in range(len(z0)):
+                    t = iadd(t, imul(dh0[q][k], W0[q * H + j], IV_PREC), IV_PREC)
+            J[k] = iadd(J[k], imul(gain, t, IV_PREC), IV_PREC)
+    return J
