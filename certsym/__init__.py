@@ -1,8 +1,21 @@
 """certsym: exactly re-checkable safety certificates for BNN-controlled systems.
 
-Pipeline, one module per concept:
-system -> controller -> approximation -> taylor -> barrier -> exact -> weights ->
-certificate -> checker (independent, trusted) -> export.
+The public API (api.py) is re-exported here: load_system, generate, barrier, weights, check,
+write_json, write_latex, write_plot, and the result types. It is loaded on first use, so that
+`import certsym.checker` (the trusted checker) needs none of the generator's libraries.
+The layout is in README.md ("Module map").
 """
 
-__version__ = "0.1.0"
+from certsym.lazy import lazy_module
+from certsym.version import __version__
+
+api = lazy_module("certsym.api")
+API = ("load_system", "generate", "barrier", "weights", "check", "write_json", "write_latex",
+       "write_plot", "CheckResult", "GenerateResult", "LoadedSystem")
+__all__ = ["__version__", *API]
+
+
+def __getattr__(name):
+    if name in API:
+        return getattr(api, name)
+    raise AttributeError(f"module 'certsym' has no attribute {name!r}")

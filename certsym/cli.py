@@ -1,8 +1,14 @@
-"""The certsym command line.
+"""The certsym command line: argument parsing only; each command calls the API (api.py) or a
+tool (tools/).
 
-  certsym barrier SYSTEM.toml [--deg-p N] [--deg-b N] [--fit M] [-o FILE]   phase 1
-  certsym check [--json] FILE [--system SYSTEM.toml]                         re-check
-  certsym falsify SYSTEM.toml                                                simulate
+  certsym barrier SYSTEM.toml [--deg-p N] [--deg-b N] [--fit M] [-o FILE]   phase 1 (sos route)
+  certsym weights CERT [--target T] [--weight-set S] [-o FILE]              phase 2 on a phase-1 CERT
+  certsym generate SYSTEM.toml [--route best|network|sos] [-o FILE]         both phases
+  certsym check [--json] FILE [--system SYSTEM.toml]                        the independent checker
+  certsym falsify SYSTEM.toml [--radius R|paper [--search]]                 simulation and attacks
+  certsym latex CERT [-o FILE] [--fragment]                                 paper-appendix LaTeX
+  certsym plot CERT|SYSTEM.toml [-o FILE.png]                               level set, trajectories
+  certsym bench [NAMES...] [--phase1] [--intervals] [--jobs N]              the benchmarks, tables
 
 Exit codes: 0 success / ACCEPT, 1 REJECT, 2 bad input, 3 not certified.
 """
@@ -10,108 +16,76 @@ Exit codes: 0 success / ACCEPT, 1 REJECT, 2 bad input, 3 not certified.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
-from . import certificate
-from .errors import CertsymError, NotCertified
+from certsym import checker
+from certsym.errors import CertsymError, NotCertified
+from certsym.io import certificate
+from certsym.lazy import lazy_module
 
+api = lazy_module("certsym.api")                  # the generator: loaded by the commands using it
+bench = lazy_module("certsym.tools.bench")
+simulate = lazy_module("certsym.tools.simulate")
+_log = functools.partial(print, file=sys.stderr, flush=True)
 
-def _log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
-def _load(system_path):
-    from .controller import BNN
-    from .system import load_system
-    system = load_system(system_path)
-    bnn = BNN.load(system.weights_path, system.n)
-    return system, bnn
+BARRIER_OPTIONS = ("deg_p", "deg_b", "fit", "taylor_degree", "seed", "deg_b_max", "search_time")
+WEIGHTS_OPTIONS = ("target", "max_boxes", "weight_set", "union_time", "delta", "samples", "seed")
 
 
 def default_output(system_name: str) -> Path:
     return Path("certificates") / f"{system_name}.json"
 
 
+def _options(args, names) -> dict:
+    return {k: getattr(args, k) for k in names}
+
+
+def _output(args, system_path) -> Path:
+    return Path(args.output) if args.output else default_output(api.load_system(system_path).system.name)
+
+
 def cmd_barrier(args) -> int:
-    from . import checker
-    from .pipeline import certify_barrier
-    system, bnn = _load(args.system)
-    deg_p = args.deg_p if args.deg_p is not None else int(system.paper.get("deg_p", 2))
-    deg_b = args.deg_b if args.deg_b is not None else int(system.paper.get("deg_B", 2))
-    _log(f"certsym barrier {system.name}: deg p = {deg_p}, deg B = {deg_b}, fit = {args.fit}")
     t0 = time.time()
-    cert = certify_barrier(system, bnn, deg_p=deg_p, deg_B=deg_b, fit=args.fit,
-                           taylor_degree=args.taylor_degree, seed=args.seed, log=_log,
-                           deg_B_max=args.deg_b_max, search_time=args.search_time)
-    deg_b = cert["meta"]["deg_B"]
-    verdict = checker.check_certificate(cert, str(system.source_path))
-    if verdict["verdict"] != "ACCEPT":
-        raise NotCertified(f"{system.name}: the generated certificate fails its own check "
-                           f"({'; '.join(verdict['reasons'][:3])}); nothing written")
-    out = Path(args.output) if args.output else default_output(system.name)
-    cert["meta"]["system_file"] = str(Path(args.system))
-    certificate.write(cert, out)
-    print(f"{system.name}: gamma = {cert['barrier']['gamma']} "
-          f"(~{float(eval_fraction(cert['barrier']['gamma'])):.4g}), deg B = {deg_b}, "
+    r = api.barrier(args.system, output=_output(args, args.system), log=_log, **_options(args, BARRIER_OPTIONS))
+    cert = r.certificate
+    print(f"{cert['barrier']['system']['name']}: gamma = {cert['barrier']['gamma']} "
+          f"(~{float(Fraction(cert['barrier']['gamma'])):.4g}), deg B = {cert['meta']['deg_B']}, "
           f"{len(cert['barrier']['claims'])} exact SOS claims, checked ACCEPT, "
-          f"{time.time() - t0:.1f} s -> {out}")
+          f"{time.time() - t0:.1f} s -> {r.path}")
     return 0
-
-
-def _system_of(cert: dict, given):
-    if given:
-        return given
-    path = cert.get("meta", {}).get("system_file")
-    if not path:
-        raise CertsymError("the certificate does not name its system file; pass --system")
-    return path
 
 
 def cmd_weights(args) -> int:
-    cert = certificate.read(args.certificate)
-    system, bnn = _load(_system_of(cert, args.system))
-    if system.sha256 != cert["barrier"]["system"]["sha256"]:
-        raise CertsymError(f"{args.certificate}: the certificate speaks of other system or "
-                           f"weights files than {system.source_path.name} (sha256 differs)")
-    return _add_weights(cert, system, bnn, args, Path(args.output or args.certificate))
-
-
-def _add_weights(cert, system, bnn, args, out: Path) -> int:
-    from . import checker
-    from .weights import certify_weights
-    _log(f"certsym weights {system.name}: target {args.target}, {bnn.n_bayes} Bayesian weights")
-    section, stats = certify_weights(cert, system, bnn, target=args.target, log=_log,
-                                     max_boxes=args.max_boxes)
-    cert = dict(cert)
-    cert["weights"] = section
-    cert.setdefault("meta", {})["phase2"] = stats
-    cert = _extend(cert, system, bnn, args)
-    section, stats = cert["weights"], cert["meta"]["phase2"]
-    verdict = checker.check_certificate(cert, str(system.source_path))
-    if verdict["verdict"] != "ACCEPT":
-        raise NotCertified(f"{system.name}: the weight-set certificate fails its own check "
-                           f"({'; '.join(verdict['reasons'][:3])}); nothing written")
-    certificate.write(cert, out)
-    print(f"{system.name}: box S = mu +- {stats['box_radius_float']:.4g} sigma, mass >= "
+    r = api.weights(args.certificate, system=args.system, output=Path(args.output or args.certificate), log=_log,
+                    **_options(args, WEIGHTS_OPTIONS))
+    section, stats = r.certificate["weights"], r.certificate["meta"]["phase2"]
+    print(f"{r.verdict.system}: box S = mu +- {stats['box_radius_float']:.4g} sigma, mass >= "
           f"{section['mass_lower_bound']} (~{stats['mass_float']:.4g}), "
           f"{stats['boxes']} box(es), {stats['cover_leaves']} cover leaves, checked ACCEPT, "
-          f"{stats['time_phase2_s']:.1f} s -> {out}")
+          f"{stats['time_phase2_s']:.1f} s -> {r.path}")
     return 0
 
 
-def eval_fraction(text: str):
-    from fractions import Fraction
-    return Fraction(text)
+def cmd_generate(args) -> int:
+    r = api.generate(args.system, output=_output(args, args.system), log=_log, route=args.route,
+                     **_options(args, BARRIER_OPTIONS + WEIGHTS_OPTIONS))
+    w = r.certificate["weights"]
+    box = w["boxes"][0]
+    shape = "box S = mu +-" if "radius" in box else "shaped box containing S = mu +-"
+    more = f" and {len(w['boxes']) - 1} more boxes" if len(w["boxes"]) > 1 else ""
+    print(f"{r.verdict.system}: route {r.route}, {shape} {float(r.box_radius):.4g} sigma{more}, mass >= "
+          f"{float(r.mass):.10g}, checked ACCEPT -> {r.path}")
+    return 0
 
 
 def cmd_check(args) -> int:
-    from . import checker
-    argv = [args.file] + (["--system", args.system] if args.system else []) + \
-        (["--json"] if args.json else [])
+    argv = [args.file] + (["--system", args.system] if args.system else []) + (["--json"] if args.json else [])
     return checker.main(argv)
 
 
@@ -130,8 +104,7 @@ def _falsify_radius(system, text: str) -> float:
 
 
 def cmd_falsify(args) -> int:
-    from .simulate import find_unsafe_trajectory
-    system, bnn = _load(args.system)
+    system, bnn = api.load_system(args.system)
     rng = np.random.default_rng(args.seed)
     if args.samples is None:
         args.samples = 200 if args.radius is None else 100
@@ -139,7 +112,7 @@ def cmd_falsify(args) -> int:
         raise CertsymError("--search and --strategies need --radius R")
     if args.radius is not None:
         return _falsify_adversarial(system, bnn, _falsify_radius(system, args.radius), rng, args)
-    hit = find_unsafe_trajectory(system, lambda t, x: bnn.forward(x[None])[0], rng,
+    hit = simulate.find_unsafe_trajectory(system, lambda t, x: bnn.forward(x[None])[0], rng,
                                  k=args.samples, t_final=args.time)
     if hit is None:
         print(f"{system.name}: no sampled trajectory of the mean network from Theta reached X_u "
@@ -158,19 +131,18 @@ def _starts_text(system, k: int) -> str:
 
 def _falsify_adversarial(system, bnn, r: float, rng, args) -> int:
     """Weights varying in time inside W(r) = mu +- r sigma: an attacker steers u(t) within the
-    range of the network over W(r) at the current state (simulate.find_adversarial_trajectory)."""
-    from .simulate import STRATEGIES, find_adversarial_trajectory, find_constant_weight_violation
+    range of the network over W(r) at the current state (tools/simulate.py)."""
     if bnn.n_bayes == 0:
         raise CertsymError(f"{system.name}: the network has no Bayesian weights")
-    strategies = tuple(args.strategies.split(",")) if args.strategies else STRATEGIES
-    bad = [s for s in strategies if s not in STRATEGIES]
+    strategies = tuple(args.strategies.split(",")) if args.strategies else simulate.STRATEGIES
+    bad = [s for s in strategies if s not in simulate.STRATEGIES]
     if bad:
         raise CertsymError(f"--strategies: unknown {', '.join(bad)} "
-                           f"(known: {', '.join(STRATEGIES)})")
+                           f"(known: {', '.join(simulate.STRATEGIES)})")
     t0 = time.time()
     if args.search:
         return _falsify_search(system, bnn, r, strategies, args)
-    hit = find_adversarial_trajectory(system, bnn, r, rng, k=args.samples, t_final=args.time,
+    hit = simulate.find_adversarial_trajectory(system, bnn, r, rng, k=args.samples, t_final=args.time,
                                       strategies=strategies)
     if hit is None:
         print(f"{system.name}: no adversarial trajectory found with weights varying in "
@@ -179,7 +151,7 @@ def _falsify_adversarial(system, bnn, r: float, rng, args) -> int:
               f"this is testing, not a proof")
         return 0
     x0, x_hit, strategy = hit
-    const = find_constant_weight_violation(system, bnn, r, x0, [x0, x_hit], rng,
+    const = simulate.find_constant_weight_violation(system, bnn, r, x0, [x0, x_hit], rng,
                                            t_final=args.time)
     if const is None:
         extra = "constant weights tried (the extreme vertices at the start and the hit, 20 " \
@@ -195,9 +167,8 @@ def _falsify_adversarial(system, bnn, r: float, rng, args) -> int:
 
 
 def _falsify_search(system, bnn, r_hi: float, strategies, args) -> int:
-    from .simulate import smallest_adversarial_radius
     t0 = time.time()
-    r, hit = smallest_adversarial_radius(system, bnn, r_hi=r_hi, steps=args.search_steps,
+    r, hit = simulate.smallest_adversarial_radius(system, bnn, r_hi=r_hi, steps=args.search_steps,
                                          seed=args.seed, k=args.samples, t_final=args.time,
                                          strategies=strategies)
     if hit is None:
@@ -215,130 +186,28 @@ def _falsify_search(system, bnn, r_hi: float, strategies, args) -> int:
     return 1
 
 
-def cmd_generate(args) -> int:
-    """Both phases by the chosen route; `best` keeps the certificate with the larger mass."""
-    from . import checker
-    system, bnn = _load(args.system)
-    out = Path(args.output) if args.output else default_output(system.name)
-    results, failures = [], []
-    if args.route in ("network", "best"):
-        try:
-            results.append(_network_route(system, bnn, args))
-        except NotCertified as exc:
-            failures.append(f"network route: {exc}")
-            _log(f"  network route failed: {exc}")
-    if args.route in ("sos", "best"):
-        try:
-            results.append(_sos_route(system, bnn, args))
-        except NotCertified as exc:
-            failures.append(f"sos route: {exc}")
-            _log(f"  sos route failed: {exc}")
-    if not results:
-        from .simulate import find_unsafe_trajectory
-        hit = find_unsafe_trajectory(system, lambda t, x: bnn.forward(x[None])[0],
-                                     np.random.default_rng(args.seed), k=100)
-        if hit is not None:
-            failures.insert(0, "the mean network's closed loop from "
-                            f"{np.round(hit[0], 4).tolist()} reaches X_u at "
-                            f"{np.round(hit[1], 4).tolist()} (simulation): no certificate can "
-                            "exist for this network")
-        raise NotCertified("; ".join(failures))
-    cert = max(results, key=lambda c: eval_fraction(c["weights"]["mass_lower_bound"]))
-    cert = _extend(cert, system, bnn, args)
-    cert["meta"]["system_file"] = str(Path(args.system))
-    if failures:
-        cert["meta"]["routes_failed"] = failures
-    verdict = checker.check_certificate(cert, str(system.source_path))
-    if verdict["verdict"] != "ACCEPT":
-        raise NotCertified(f"{system.name}: the certificate fails its own check "
-                           f"({'; '.join(verdict['reasons'][:3])}); nothing written")
-    certificate.write(cert, out)
-    w = cert["weights"]
-    box = w["boxes"][0]
-    r = box.get("radius", box.get("inner_radius"))
-    shape = "box S = mu +-" if "radius" in box else "shaped box containing S = mu +-"
-    more = f" and {len(w['boxes']) - 1} more boxes" if len(w["boxes"]) > 1 else ""
-    print(f"{system.name}: route {cert['meta'].get('route', 'sos')}, {shape} "
-          f"{float(eval_fraction(r)):.4g} sigma{more}, mass >= "
-          f"{float(eval_fraction(w['mass_lower_bound'])):.10g}, checked ACCEPT -> {out}")
-    return 0
-
-
-def _extend(cert, system, bnn, args):
-    """Add the union (or sampled) boxes of --weight-set to the certificate's first box."""
-    from fractions import Fraction
-    from .weights import extend_weights
-    if args.weight_set == "box":
-        return cert
-    section, stats = extend_weights(cert, cert["weights"], cert["meta"].get("phase2", {}), system,
-                                    bnn, args.weight_set, log=_log, max_boxes=args.max_boxes,
-                                    budget=args.union_time, delta=Fraction(args.delta),
-                                    samples=args.samples, seed=args.seed)
-    cert = dict(cert)
-    cert["weights"] = section
-    cert["meta"] = {**cert["meta"], "phase2": stats}
-    return cert
-
-
-def _network_route(system, bnn, args) -> dict:
-    from . import network_barrier
-    deg = args.deg_b if args.deg_b is not None else 4
-    _log(f"certsym generate {system.name}: network route, deg B = {deg}")
-    return network_barrier.certify(system, bnn, deg_B=deg, taylor_degree=args.taylor_degree,
-                                   seed=args.seed, log=_log, max_boxes=args.max_boxes)
-
-
-def _sos_route(system, bnn, args) -> dict:
-    from .pipeline import certify_barrier
-    from .weights import certify_weights
-    deg_p = args.deg_p if args.deg_p is not None else int(system.paper.get("deg_p", 2))
-    deg_b = args.deg_b if args.deg_b is not None else int(system.paper.get("deg_B", 2))
-    _log(f"certsym generate {system.name}: sos route, deg p = {deg_p}, deg B = {deg_b}")
-    cert = certify_barrier(system, bnn, deg_p=deg_p, deg_B=deg_b, fit=args.fit,
-                           taylor_degree=args.taylor_degree, seed=args.seed, log=_log,
-                           deg_B_max=args.deg_b_max or max(deg_b, 4),
-                           search_time=args.search_time)
-    cert["meta"]["route"] = "sos"
-    section, stats = certify_weights(cert, system, bnn, target=args.target, log=_log,
-                                     max_boxes=args.max_boxes)
-    cert["weights"] = section
-    cert["meta"]["phase2"] = stats
-    return cert
-
-
 def cmd_latex(args) -> int:
-    from .export import latex_appendix
-    cert = certificate.read(args.certificate)
-    tex = latex_appendix(cert, args.certificate, fragment=args.fragment)
     out = Path(args.output) if args.output else Path(args.certificate).with_suffix(".tex")
-    certificate.atomic_write_text(out, tex)
+    api.write_latex(certificate.read(args.certificate), out, args.certificate, fragment=args.fragment)
     print(f"wrote {out}")
     return 0
 
 
 def cmd_plot(args) -> int:
-    from .export import plot_certificate
-    if args.certificate.endswith(".toml"):          # a system without certificate
-        cert, (system, bnn) = None, _load(args.certificate)
-    else:
-        cert = certificate.read(args.certificate)
-        system, bnn = _load(_system_of(cert, args.system))
     out = Path(args.output) if args.output else Path(args.certificate).with_suffix(".png")
-    plot_certificate(cert, system, bnn, out)
+    api.write_plot(args.certificate, out, system=args.system)
     print(f"wrote {out}")
     return 0
 
 
 def cmd_bench(args) -> int:
-    from . import bench
     if args.intervals:
         for name in args.names or ["unstable_lds", "unstable_lds_all", "chesi_4d"]:
             bench.interval_throughput(name, log=_log)
         return 0
     if args.phase1:
         return bench.phase1(args.names, Path(args.out) / "phase1", not args.no_readme, log=_log)
-    return bench.main(args.names, Path(args.out), [], not args.no_readme, log=_log,
-                      jobs=args.jobs)
+    return bench.main(args.names, Path(args.out), [], not args.no_readme, log=_log, jobs=args.jobs)
 
 
 def _barrier_options(b) -> None:
@@ -382,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("certificate")
     w.add_argument("--system", default=None, help="default: the system file the certificate names")
     _weights_options(w)
+    w.add_argument("--seed", type=int, default=0, help="seed of the sampled boxes")
     w.add_argument("-o", "--output", default=None, help="default: overwrite the certificate")
     w.set_defaults(func=cmd_weights)
     g = sub.add_parser("generate", help="phase 1 and phase 2")
@@ -407,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("-o", "--output", default=None, help="default: CERT.png")
     pl.set_defaults(func=cmd_plot)
     bn = sub.add_parser("bench", help="generate and check the bundled benchmarks; tables")
-    bn.add_argument("names", nargs="*", help="benchmark names (default: all twelve)")
+    bn.add_argument("names", nargs="*", help="benchmark names (default: all 13, the 12 benchmarks and the bicycle variant)")
     bn.add_argument("--out", default="certificates", help="folder for certificates and tables")
     bn.add_argument("--no-readme", action="store_true", help="do not update README.md")
     bn.add_argument("--jobs", type=int, default=1, help="benchmarks run at the same time")

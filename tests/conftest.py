@@ -1,10 +1,29 @@
+import copy
 import shutil
 from pathlib import Path
 
 import pytest
 
+from certsym.io.controller import BNN
+from certsym.io.system import load_system
+from certsym.routes.sos_route import certify_barrier
+
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "examples" / "benchmarks"
+
+
+def json_paths(obj, pre=(), nodes_cap=None):
+    """Every path (tuple of keys and indices) into a JSON value, itself first; with nodes_cap,
+    only the first nodes_cap + 1 entries of each "nodes" list."""
+    yield pre
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from json_paths(v, pre + (k,), nodes_cap)
+    elif isinstance(obj, list):
+        for k, v in enumerate(obj):
+            if nodes_cap is not None and pre[-1:] == ("nodes",) and k > nodes_cap:
+                break
+            yield from json_paths(v, pre + (k,), nodes_cap)
 
 
 @pytest.fixture
@@ -25,3 +44,21 @@ def system_copy(tmp_path):
         path.write_text(text + append)
         return path
     return make
+
+
+@pytest.fixture(scope="session")
+def lds_phase1():
+    """The phase-1 certificate of unstable_lds (deg p = 2, deg B = 2), computed once per test
+    session: (system, bnn, cert, system path). Fixtures that extend it take a deep copy."""
+    path = BENCH / "unstable_lds.toml"
+    system = load_system(path)
+    bnn = BNN.load(system.weights_path, system.n)
+    cert = certify_barrier(system, bnn, deg_p=2, deg_B=2, log=lambda *a, **k: None)
+    return system, bnn, cert, path
+
+
+@pytest.fixture
+def phase1_copy(lds_phase1):
+    """(system, bnn, a deep copy of the phase-1 certificate)."""
+    system, bnn, cert, _ = lds_phase1
+    return system, bnn, copy.deepcopy(cert)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from certsym.approximation import (
+from certsym.phase1.fit import (
     design_matrix,
     evaluate_terms,
     evaluate_terms_exact,
@@ -18,7 +18,7 @@ from certsym.approximation import (
     sample_box,
     trajectory_states,
 )
-from certsym.controller import BNN
+from certsym.io.controller import BNN
 from certsym.errors import CertsymError
 
 BENCH = Path(__file__).resolve().parents[1] / "examples" / "benchmarks"

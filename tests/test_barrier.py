@@ -8,21 +8,15 @@ import numpy as np
 import pytest
 
 from certsym import checker
-from certsym import polynomial as P
-from certsym.controller import BNN
-from certsym.pipeline import certify_barrier
-from certsym.simulate import region_membership, sample_region, simulate
-from certsym.system import load_system
+from certsym.poly import polynomial as P
+from certsym.io.system import sample_region
+from certsym.tools.simulate import region_membership, simulate
+from certsym.io.system import load_system
 
 
 @pytest.fixture(scope="module")
-def lds(request):
-    from pathlib import Path
-    path = Path(__file__).resolve().parents[1] / "examples" / "benchmarks" / "unstable_lds.toml"
-    s = load_system(path)
-    bnn = BNN.load(s.weights_path, s.n)
-    cert = certify_barrier(s, bnn, deg_p=2, deg_B=2, log=lambda *a: None)
-    return s, bnn, cert, path
+def lds(lds_phase1):
+    return lds_phase1
 
 
 def test_certificate_accepts(lds):
@@ -79,7 +73,7 @@ def test_closed_loop_inside_control_set_stays_safe(lds):
 def test_piece_boxes_bound_each_unsafe_piece_in_order(name):
     """The frames used to retry set claims: piece k's box holds piece k (within the domain)."""
     import sympy as sp
-    from certsym.pipeline import piece_boxes
+    from certsym.phase1.proof import piece_boxes
     from pathlib import Path
     root = Path(__file__).resolve().parents[1] / "examples"
     path = root / "benchmarks" / f"{name}.toml"

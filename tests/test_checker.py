@@ -4,7 +4,6 @@
 2-D toy: dx/dt = -x, dy/dt = -y + u, B = 1 - x^2 - y^2, p = 0, gamma = 1/4 (ball, polys, equality).
 """
 
-import ast
 import copy
 import hashlib
 import json
@@ -17,8 +16,8 @@ from pathlib import Path
 import pytest
 import sympy
 
-from certsym import checker
 from certsym.checker import check_certificate, is_psd, main
+from conftest import json_paths
 from certsym.checker.values import parse_expr
 from certsym.checker.models import verify_range
 from certsym.checker.problem import read_system
@@ -466,18 +465,9 @@ def test_malformed_certificates_never_crash():
     rejects(c, "schema_version")
 
     # replace every node of the certificate by junk, one at a time: always a dict verdict
-    def paths(obj, pre=()):
-        yield pre
-        if isinstance(obj, dict):
-            for k, v in obj.items():
-                yield from paths(v, pre + (k,))
-        elif isinstance(obj, list):
-            for k, v in enumerate(obj):
-                yield from paths(v, pre + (k,))
-
     base = toy_cert()
     junk = [None, 1.5, "x", [], {}, -1, True, "1/0"]
-    for n, path in enumerate(paths(base)):
+    for n, path in enumerate(json_paths(base)):
         if not path or path[0] == "meta":
             continue
         c = copy.deepcopy(base)

@@ -18,13 +18,15 @@ import flint
 import numpy as np
 import pytest
 
-from certsym import polynomial as Pm
-from certsym import weights as Wt
+from certsym.poly import polynomial as Pm
+from certsym.phase2 import leaf_tests, network_bounds
+from certsym.phase2.section import certify_weights, network_json
+from certsym.phase2.cover import build_cover, cover_root, encode_cover
 from certsym.checker import Malformed, arithmetic, network, problem, provenance, verdict
 from certsym.checker import check_certificate, main
-from certsym.controller import BNN
-from certsym.pipeline import certify_barrier
-from certsym.system import load_system
+from conftest import json_paths
+from certsym.io.controller import BNN
+from certsym.io.system import load_system
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "examples" / "benchmarks"
@@ -33,10 +35,9 @@ quiet = lambda *a, **k: None  # noqa: E731
 
 
 @pytest.fixture(scope="module")
-def made():
-    s = load_system(str(TOML))
-    bnn = BNN.load(s.weights_path, s.n)
-    cert = certify_barrier(s, bnn, deg_p=2, deg_B=2, log=quiet)
+def made(lds_phase1):
+    s, bnn, cert, _ = lds_phase1
+    cert = copy.deepcopy(cert)
     section, stats = certify_weights_quiet(cert, s, bnn)
     cert["weights"] = section
     return {"cert": cert, "system": s, "bnn": bnn, "stats": stats}
@@ -44,7 +45,7 @@ def made():
 
 def certify_weights_quiet(cert, s, bnn, **kw):
     kw.setdefault("shape", False)          # the uniform box S (tests below edit its radius)
-    return Wt.certify_weights(cert, s, bnn, log=quiet, **kw)
+    return certify_weights(cert, s, bnn, log=quiet, **kw)
 
 
 @pytest.fixture
@@ -91,13 +92,13 @@ def with_cover(made, cover_root, r, target="state-wise", barrier=None):
         c["barrier"] = copy.deepcopy(barrier)
     s, bnn = made["system"], made["bnn"]
     lie = [Pm.from_sympy(g, s.xs) for g in s.lie_region()[0]]
-    tests = Wt.LeafTests(c["barrier"], s.n, lie, target)
-    W = Wt.weight_box(bnn, r)
-    cover = Wt.build_cover(tests, bnn, W, cover_root)
+    tests = leaf_tests.LeafTests(c["barrier"], s.n, lie, target)
+    W = network_bounds.weight_box(bnn, r)
+    cover = build_cover(tests, bnn, W, cover_root)
     assert cover.complete
     c["weights"]["target"] = target
     c["weights"]["boxes"] = [{"radius": q(r), "lo": [q(v) for v in W.exact_lo], "hi": [q(v) for v in W.exact_hi],
-                              "cover": Wt.encode_cover(cover, target)}]
+                              "cover": encode_cover(cover, target)}]
     c["weights"]["mass_lower_bound"] = "0"
     return c
 
@@ -158,7 +159,7 @@ def test_out_reasons(made):
 def test_tube_target(made):
     """target tube on the repository's unstable_lds certificate (larger gamma)."""
     barrier = json.loads((ROOT / "certificates" / "phase1" / "unstable_lds.json").read_text())["barrier"]
-    c = with_cover(made, Wt.cover_root(made["system"]), Fraction(1, 4), "tube", barrier)
+    c = with_cover(made, cover_root(made["system"]), Fraction(1, 4), "tube", barrier)
     assert leaf_indices(c, "tube")
     r = accepts(c, system_path=str(TOML))
     assert Fraction(r["mass_recomputed"]) > 0
@@ -423,7 +424,7 @@ def test_npz_comparison_on_benchmarks(name):
     """0-d int64 dW_0 (collision_avoidance) and the fixed layer (unstable_lds_all) compare exactly."""
     s = load_system(str(BENCH / f"{name}.toml"))
     bnn = BNN.load(s.weights_path, s.n)
-    net = Wt.network_json(bnn)
+    net = network_json(bnn)
     N = network.parse_network(net, s.n)
     assert [[p, k] for p, k in N.bayes] == [[p, k] for p, k in bnn.bayes_index]
     reasons = []
@@ -442,19 +443,8 @@ def test_npz_comparison_on_benchmarks(name):
 
 def test_junk_in_the_weights_section_never_crashes(cert):
     """Replace nodes of the weights section by junk (a sample): always a REJECT verdict."""
-    def paths(obj, pre=()):
-        yield pre
-        if isinstance(obj, dict):
-            for k, v in obj.items():
-                yield from paths(v, pre + (k,))
-        elif isinstance(obj, list):
-            for k, v in enumerate(obj):
-                if pre[-1:] == ("nodes",) and k > 6:
-                    break
-                yield from paths(v, pre + (k,))
-
     junk = [None, 1.5, "x", [], {}, -1, True, "1/0", "1/3"]
-    every = list(paths(cert["weights"], ("weights",)))
+    every = list(json_paths(cert["weights"], ("weights",), nodes_cap=6))
     rng = random.Random(7)
     sample = every[:12] + rng.sample(every[12:], 60)
     for n, path in enumerate(sample):
@@ -595,10 +585,11 @@ def refine(cover, depth):
     return {"root": cover["root"], "nodes": out}
 
 
+@pytest.mark.slow   # 25 s: the shaping's bisection (the committed shaped boxes are checked by test_checker)
 def test_shaped_box_with_inner_radius(made):
     """A box shaped per weight carries inner_radius: it must contain mean +- r*std."""
     c = copy.deepcopy(made["cert"])
-    section, stats = Wt.certify_weights(c, made["system"], made["bnn"], log=quiet, shape=True)
+    section, stats = certify_weights(c, made["system"], made["bnn"], log=quiet, shape=True)
     c["weights"] = section
     box = box0(c)
     if "inner_radius" not in box:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from certsym.controller import BNN, PARAM_NAMES, file_sha256, load_bnn
+from certsym.io.controller import BNN, PARAM_NAMES, file_sha256, load_bnn
 from certsym.errors import CertsymError
 
 BENCH = Path(__file__).resolve().parents[1] / "examples" / "benchmarks"

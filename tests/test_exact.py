@@ -6,8 +6,8 @@ import flint
 import numpy as np
 import pytest
 
-from certsym import exact as X
-from certsym import polynomial as P
+from certsym.phase1 import exact as X
+from certsym.poly import polynomial as P
 
 
 def q(v):

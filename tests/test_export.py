@@ -4,25 +4,23 @@ plots are written."""
 import re
 import shutil
 import subprocess
+import copy
 from fractions import Fraction
 from pathlib import Path
 
 import pytest
 
-from certsym.controller import BNN
-from certsym.export import latex_appendix, plot_certificate, tex_rational
-from certsym.pipeline import certify_barrier
-from certsym.system import load_system
-from certsym.weights import certify_weights
+from certsym.tools.latex import latex_appendix, tex_rational
+from certsym.tools.plot import plot_certificate
+from certsym.phase2.section import certify_weights
 
 BENCH = Path(__file__).resolve().parents[1] / "examples" / "benchmarks"
 
 
 @pytest.fixture(scope="module")
-def cert_and_system():
-    s = load_system(BENCH / "unstable_lds.toml")
-    bnn = BNN.load(s.weights_path, s.n)
-    cert = certify_barrier(s, bnn, deg_p=2, deg_B=2, log=lambda *a: None)
+def cert_and_system(lds_phase1):
+    s, bnn, cert, _ = lds_phase1
+    cert = copy.deepcopy(cert)
     cert["weights"], _ = certify_weights(cert, s, bnn, log=lambda *a: None)
     return cert, s, bnn
 

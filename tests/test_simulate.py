@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from certsym.cli import main
-from certsym.controller import BNN
-from certsym.simulate import (STRATEGIES, extremal_weights, find_adversarial_trajectory,
+from certsym.io.controller import BNN
+from certsym.tools.simulate import (STRATEGIES, extremal_weights, find_adversarial_trajectory,
                               region_membership, simulate)
-from certsym.system import load_system
-from certsym.weights import network_range, weight_box
+from certsym.io.system import load_system
+from certsym.phase2.network_bounds import network_range, weight_box
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "examples" / "benchmarks"
@@ -47,6 +47,7 @@ def test_attack_finds_violation_outside_the_certified_radius(lds):
     assert region_membership(s.domain, s.xs, tol=0)(x_hit).all()
 
 
+@pytest.mark.slow   # the falsifier's long attack (testing, not proof)
 def test_attack_finds_nothing_at_the_certified_radius(lds):
     """certificates/unstable_lds.json proves W(r_cert) safe (the cover contains the uniform box
     mu +- r_cert sigma): no attack may succeed there."""

@@ -9,7 +9,7 @@ import pytest
 import sympy as sp
 
 from certsym.errors import CertsymError
-from certsym.system import load_system
+from certsym.io.system import load_system
 
 NAMES = ["academic_3d", "bicycle_steering", "chesi_4d", "collision_avoidance",
          "collision_avoidance_all", "dubins_car", "lalo20", "oscillator", "pendulum",
@@ -102,7 +102,7 @@ def test_cli_bad_weights(system_copy, tmp_path):
     data["mW_0"][0, 0] = np.nan
     np.savez(tmp_path / "oscillator.npz", **data)
     r = _cli("barrier", path, "-o", tmp_path / "out.json")
-    assert r.returncode == 2 and "NaN" in r.stderr or "nan" in r.stderr.lower()
+    assert r.returncode == 2 and "nan" in r.stderr.lower(), r.stderr
     data["mW_0"] = np.zeros((3, 16), np.float32)
     np.savez(tmp_path / "oscillator.npz", **data)
     r = _cli("barrier", path, "-o", tmp_path / "out.json")

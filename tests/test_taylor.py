@@ -1,4 +1,4 @@
-"""Tests of certsym.taylor: exactness for polynomials, tightness and (sampled) soundness of the
+"""Tests of certsym.poly.taylor: exactness for polynomials, tightness and (sampled) soundness of the
 Taylor-model remainders, refusals at poles, and the control-affine split."""
 
 import itertools
@@ -10,7 +10,7 @@ import pytest
 import sympy as sp
 
 from certsym.errors import CertsymError
-from certsym.taylor import affine_in_control, polynomial_terms, taylor_model
+from certsym.poly.taylor import affine_in_control, polynomial_terms, taylor_model
 
 x, y, z = sp.symbols("x y z")
 theta, omega, d = sp.symbols("theta omega d")
@@ -200,8 +200,9 @@ def test_refusals():
         taylor_model(sp.Float("0.1") * sp.sin(x), [x], [B22], 3)
     with pytest.raises(CertsymError, match="unsupported"):
         taylor_model(sp.Abs(sp.sin(x)), [x], [B22], 3)
-    with pytest.raises(CertsymError, match="piecewise"):
-        taylor_model(sp.sin(x), [x], [B22], 3, pieces=2)
+    for f in (sp.log(x + 3), sp.atan(x), sp.cot(x + 3)):   # not in a system file's vocabulary
+        with pytest.raises(CertsymError, match="unsupported"):
+            taylor_model(f, [x], [B22], 3)
 
 
 # --- control-affine split ---------------------------------------------------------------------

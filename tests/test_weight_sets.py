@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from certsym import checker
-from certsym import weight_sets as WS
-from certsym import weights as Wt
-from certsym.controller import BNN
-from certsym.pipeline import certify_barrier
-from certsym.simulate import region_membership, sample_region, simulate
-from certsym.system import load_system
+from certsym.phase2 import unions as WS
+from certsym.phase2 import mass
+from certsym.phase2.section import certify_weights, extend_weights, leaf_tests_for
+from certsym.phase2.cover import cover_root
+from certsym.io.system import sample_region
+from certsym.tools.simulate import region_membership, simulate
 
 TOML = Path(__file__).resolve().parents[1] / "examples" / "benchmarks" / "unstable_lds.toml"
 quiet = lambda *a, **k: None  # noqa: E731
@@ -53,13 +53,12 @@ def test_slabs_partition_the_outer_box_exactly(seed):
 
 
 @pytest.fixture(scope="module")
-def union():
-    s = load_system(str(TOML))
-    bnn = BNN.load(s.weights_path, s.n)
-    cert = certify_barrier(s, bnn, deg_p=2, deg_B=2, log=quiet)
-    section, stats = Wt.certify_weights(cert, s, bnn, log=quiet, shape=False)
-    section, stats = Wt.extend_weights(cert, section, stats, s, bnn, "union", log=quiet,
-                                       budget=25.0, leaf_budget=60_000)
+def union(lds_phase1):
+    s, bnn, cert, _ = lds_phase1
+    cert = copy.deepcopy(cert)
+    section, stats = certify_weights(cert, s, bnn, log=quiet, shape=False)
+    section, stats = extend_weights(cert, section, stats, s, bnn, "union", log=quiet,
+                                    max_tests=30, leaf_budget=60_000)   # a count budget, no clock
     cert["weights"] = section
     return s, bnn, cert, stats
 
@@ -70,7 +69,7 @@ def test_union_adds_verified_disjoint_boxes_and_mass(union):
     assert len(boxes) >= 2 and "radius" in boxes[0]
     r = checker.check_certificate(cert, str(TOML))
     assert r["verdict"] == "ACCEPT", r["reasons"][:3]
-    core = Wt.radius_mass_lower(Fraction(boxes[0]["radius"]), bnn.n_bayes)
+    core = mass.radius_mass_lower(Fraction(boxes[0]["radius"]), bnn.n_bayes)
     assert Fraction(cert["weights"]["mass_lower_bound"]) > core
     assert Fraction(r["mass_recomputed"]) >= Fraction(cert["weights"]["mass_lower_bound"])
     assert r["box_radius"] == boxes[0]["radius"]
@@ -114,13 +113,12 @@ def test_switching_among_union_boxes_never_reaches_unsafe(union):
 
 def test_sampled_boxes_algorithm1_are_disjoint_and_verified(union):
     s, bnn, cert, stats = union
-    tests = Wt._tests(cert, s, "state-wise")
-    root = Wt.cover_root(s)
+    tests = leaf_tests_for(cert, s, "state-wise")
+    root = cover_root(s)
     core = cert["weights"]["boxes"][0]
     avoid = [([Fraction(v) for v in core["lo"]], [Fraction(v) for v in core["hi"]], None)]
-    import time
     kept = WS.sampled_boxes(tests, bnn, root, Fraction(1, 2), 30, np.random.default_rng(0), quiet,
-                            100_000, time.time() + 20, leaf_budget=100_000, avoid=avoid)
+                            100_000, None, leaf_budget=100_000, avoid=avoid)   # 30 samples, no clock
     assert kept, "no sampled box verified"
     for a, b in itertools.combinations([(lo, hi) for lo, hi, _ in kept] + [a[:2] for a in avoid], 2):
         assert not _interiors_meet(a, b)

@@ -1,6 +1,7 @@
 """Phase 2: the outward-rounded numpy kernel against 300-bit mpmath, the Gaussian mass bound,
 and closed-loop simulations with time-varying weights inside (and far outside) W."""
 
+import copy
 from fractions import Fraction
 from pathlib import Path
 
@@ -20,13 +21,15 @@ def iv_prec(bits):
     finally:
         iv.prec = old
 
-from certsym import polynomial as P
-from certsym.checker import arithmetic, check_certificate, cover, network
-from certsym import weights as Wt
-from certsym.controller import BNN
-from certsym.pipeline import certify_barrier
-from certsym.simulate import region_membership, sample_region, simulate
-from certsym.system import load_system
+from certsym.poly import polynomial as P
+from certsym.checker import arithmetic, check_certificate, network
+from certsym.checker import cover as checker_cover
+from certsym.phase2 import intervals, leaf_tests, mass, network_bounds
+from certsym.phase2.section import certify_weights, network_json
+from certsym.io.controller import BNN
+from certsym.io.system import sample_region
+from certsym.tools.simulate import region_membership, simulate
+from certsym.io.system import load_system
 
 BENCH = Path(__file__).resolve().parents[1] / "examples" / "benchmarks"
 
@@ -66,11 +69,11 @@ def test_numpy_kernel_encloses_300_bit_mpmath(name):
     s = load_system(BENCH / f"{name}.toml")
     bnn = BNN.load(s.weights_path, s.n)
     rng = np.random.default_rng(3)
-    W = Wt.weight_box(bnn, Fraction(3, 2))
+    W = network_bounds.weight_box(bnn, Fraction(3, 2))
     centers = rng.uniform(-1, 1, size=(6, s.n))
     widths = rng.uniform(0, 0.3, size=(6, s.n))
     lo, hi = centers - widths, centers + widths
-    ulo, uhi = Wt.network_range(bnn, W, lo, hi)
+    ulo, uhi = network_bounds.network_range(bnn, W, lo, hi)
     with iv_prec(300):
         for k in range(len(lo)):
             ref = _iv_network(bnn, W.lo, W.hi, lo[k], hi[k])
@@ -82,7 +85,7 @@ def test_interval_poly_encloses_mpmath():
     n = 3
     poly = P.context(n).from_dict({(2, 0, 1): P.fmpq_of(Fraction(-1, 3)), (0, 3, 0): 7,
                                    (1, 1, 1): P.fmpq_of(Fraction(5, 7)), (0, 0, 0): 1})
-    f = Wt.IntervalPoly(poly)
+    f = intervals.IntervalPoly(poly)
     rng = np.random.default_rng(4)
     lo = rng.uniform(-2, 1, size=(20, n))
     hi = lo + rng.uniform(0, 1, size=(20, n))
@@ -98,7 +101,7 @@ def test_interval_poly_encloses_mpmath():
 def test_outward_rounding_of_sums_is_needed_and_done():
     a = (np.array([0.1]), np.array([0.1]))
     b = (np.array([0.2]), np.array([0.2]))
-    lo, hi = Wt.iadd(a, b)
+    lo, hi = intervals.iadd(a, b)
     exact = Fraction(0.1) + Fraction(0.2)
     assert Fraction(lo[0]) <= exact <= Fraction(hi[0]) and lo[0] < hi[0]
 
@@ -106,21 +109,20 @@ def test_outward_rounding_of_sums_is_needed_and_done():
 def test_mass_lower_bound_is_below_and_close_to_the_truth():
     mpmath.mp.dps = 50
     for r, k in [(Fraction(2), 17), (Fraction(27, 10), 97), (Fraction(1, 2), 65)]:
-        lb = Wt.radius_mass_lower(r, k)
+        lb = mass.radius_mass_lower(r, k)
         true = mpmath.erf(mpmath.mpf(r.numerator) / r.denominator / mpmath.sqrt(2)) ** k
         assert mpmath.mpf(lb.numerator) / lb.denominator <= true
         assert true - mpmath.mpf(lb.numerator) / lb.denominator < mpmath.mpf(10) ** -12
     mu, sd = [Fraction(0)] * 3, [Fraction(1)] * 3
-    box = Wt.box_mass_lower([Fraction(-2)] * 3, [Fraction(2)] * 3, mu, sd)
-    assert abs(float(box) - Wt.radius_mass_lower(Fraction(2), 3)) < 1e-12
+    box = mass.box_mass_lower([Fraction(-2)] * 3, [Fraction(2)] * 3, mu, sd)
+    assert abs(float(box) - mass.radius_mass_lower(Fraction(2), 3)) < 1e-12
 
 
 @pytest.fixture(scope="module")
-def lds_full():
-    s = load_system(BENCH / "unstable_lds.toml")
-    bnn = BNN.load(s.weights_path, s.n)
-    cert = certify_barrier(s, bnn, deg_p=2, deg_B=2, log=lambda *a: None)
-    section, stats = Wt.certify_weights(cert, s, bnn, log=lambda *a: None)
+def lds_full(lds_phase1):
+    s, bnn, cert, _ = lds_phase1
+    cert = copy.deepcopy(cert)
+    section, stats = certify_weights(cert, s, bnn, log=lambda *a: None)
     cert["weights"] = section
     return s, bnn, cert, stats
 
@@ -163,7 +165,7 @@ def test_weights_far_outside_W_find_violations(lds_full):
 
 @pytest.fixture(scope="module")
 def lds_network():
-    from certsym import network_barrier as NB
+    from certsym.routes import network_route as NB
     s = load_system(BENCH / "unstable_lds.toml")
     bnn = BNN.load(s.weights_path, s.n)
     cert = NB.certify(s, bnn, deg_B=2, log=lambda *a: None)
@@ -207,13 +209,13 @@ def test_network_jacobian_encloses_finite_differences(name):
     central differences at random points and weights of the box (away from relu kinks)."""
     s = load_system(BENCH / f"{name}.toml")
     bnn = BNN.load(s.weights_path, s.n)
-    W = Wt.weight_box(bnn, Fraction(1))
+    W = network_bounds.weight_box(bnn, Fraction(1))
     rng = np.random.default_rng(1)
     box = np.array([[float(a), float(b)] for a, b in s.domain.bounding_box()])
     lo = rng.uniform(box[:, 0], box[:, 1] - 0.2, size=(5, s.n))
     hi = lo + 0.2
-    J = Wt.network_jacobian(bnn, W, lo, hi)
-    cert = {"weights": {"network": Wt.network_json(bnn)}}
+    J = network_bounds.network_jacobian(bnn, W, lo, hi)
+    cert = {"weights": {"network": network_json(bnn)}}
     N = network.parse_network(cert["weights"]["network"], s.n)
     mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
     Wiv = network.iv_network(N, [m - s_ for m, s_ in zip(mu, sd)], [m + s_ for m, s_ in zip(mu, sd)])
@@ -239,34 +241,34 @@ def test_mean_value_forms_are_sound_and_used(lds_full):
     checker's own mean-value test accepts them."""
     s, bnn, cert, stats = lds_full
     lie = [P.from_sympy(g, s.xs) for g in s.lie_region()[0]]
-    tests = Wt.LeafTests(cert["barrier"], s.n, lie, "state-wise")
+    tests = leaf_tests.LeafTests(cert["barrier"], s.n, lie, "state-wise")
     box0 = cert["weights"]["boxes"][0]
-    W = Wt.weight_box(bnn, lo_vec=[Fraction(v) for v in box0["lo"]], hi_vec=[Fraction(v) for v in box0["hi"]])
+    W = network_bounds.weight_box(bnn, lo_vec=[Fraction(v) for v in box0["lo"]], hi_vec=[Fraction(v) for v in box0["hi"]])
     rng = np.random.default_rng(2)
     lo = rng.uniform(-0.5, 0.4, size=(400, s.n))
     hi = lo + rng.uniform(0.001, 0.1, size=(400, s.n))
     Blo, Bhi = tests.B_range(lo, hi)
     a, b = tests.affine_parts(lo, hi)
-    U = Wt.network_range(bnn, W, lo, hi)
+    U = network_bounds.network_range(bnn, W, lo, hi)
     mv = tests.cond_mean_value(bnn, W, lo, hi, b[0], b[1], U[0], U[1])
-    natural = Wt.iadd(a, Wt.imul(b, U))[0]
+    natural = intervals.iadd(a, intervals.imul(b, U))[0]
     for k in range(len(lo)):
         X = rng.uniform(lo[k], hi[k], size=(50, s.n))
         Bv = tests.B(X, X)
         assert (Bv[0] >= Blo[k] - 1e-12).all() and (Bv[1] <= Bhi[k] + 1e-12).all()
         ax, bx = tests.affine_parts(X, X)
-        g = Wt.iadd(ax, Wt.imul(bx, Wt.network_range(bnn, W, X, X)))[0]
+        g = intervals.iadd(ax, intervals.imul(bx, network_bounds.network_range(bnn, W, X, X)))[0]
         assert (g >= mv[k] - 1e-9).all()
     assert np.flatnonzero((natural <= 0) & (mv > 1e-9)).size > 0, "the mean-value form never helps"
     # the certificate has 'cond' leaves that only the mean-value form discharges, and the
     # checker (its own mpmath mean-value test) accepts them all
     cover = box0["cover"]
     bbox = [(Fraction(a), Fraction(b)) for a, b in cover["root"]]
-    leaves = cover.parse_cover(cover, bbox, s.n, len(lie), "state-wise", "cover")
+    leaves = checker_cover.parse_cover(cover, bbox, s.n, len(lie), "state-wise", "cover")
     cond = [X for X, reason in leaves if reason == "cond"]
     l = np.array([[float(c[0]) for c in X] for X in cond])
     h = np.array([[float(c[1]) for c in X] for X in cond])
     a, b = tests.affine_parts(l, h)
-    nat = Wt.iadd(a, Wt.imul(b, Wt.network_range(bnn, W, l, h)))[0]
+    nat = intervals.iadd(a, intervals.imul(b, network_bounds.network_range(bnn, W, l, h)))[0]
     assert (nat <= 0).sum() > 0
     assert check_certificate(cert)["verdict"] == "ACCEPT"

@@ -11,11 +11,20 @@ import os
 import tempfile
 from pathlib import Path
 
-from .errors import CertsymError
+from certsym.errors import CertsymError
 
 FORMAT = "certsym-certificate"
 SCHEMA_VERSION = 2          # 2 = 1 + barrier.level_set ("sos" or "cover"); 1 is still read
 SCHEMA_PATH = Path(__file__).parent / "schema" / "certificate.schema.json"
+
+
+def assemble(barrier: dict, meta: dict, weights: dict | None = None) -> dict:
+    """A certificate: the header, the barrier section, the weights section (optional), meta."""
+    cert = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "barrier": barrier}
+    if weights is not None:
+        cert["weights"] = weights
+    cert["meta"] = meta
+    return cert
 
 
 def validate_exact(obj, where: str = "certificate") -> None:
@@ -58,14 +67,20 @@ def write(cert: dict, path) -> None:
     atomic_write_text(path, dump(cert))
 
 
-def read(path) -> dict:
+def parse_file(path, kind: str, parse, errors: tuple, bad: str):
+    """(Path, parse(text)) of a UTF-8 file, or CertsymError: "no such {kind} file", or
+    "{bad} (why)" when decoding or parse raises one of `errors`."""
     path = Path(path)
     if not path.is_file():
-        raise CertsymError(f"{path}: no such certificate file")
+        raise CertsymError(f"{path}: no such {kind} file")
     try:
-        cert = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CertsymError(f"{path}: not a JSON certificate ({exc})") from None
+        return path, parse(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, *errors) as exc:
+        raise CertsymError(f"{path}: {bad} ({exc})") from None
+
+
+def read(path) -> dict:
+    path, cert = parse_file(path, "certificate", json.loads, (json.JSONDecodeError,), "not a JSON certificate")
     if not isinstance(cert, dict) or cert.get("format") != FORMAT:
         raise CertsymError(f"{path}: not a certsym certificate (format field missing)")
     if cert.get("schema_version") not in (1, SCHEMA_VERSION):

@@ -6,16 +6,14 @@ reported as such); trajectories that stay safe prove nothing.
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from .system import Region, System
-
-
-def dynamics_function(system: System):
-    f = sp.lambdify([system.xs, system.u], system.dynamics, "numpy")
-    return lambda x, u: np.array(f(list(x), u), dtype=float).reshape(-1)
+from certsym.io.system import Region, System, dynamics_function, sample_region
+from certsym.phase2.network_bounds import network_range, weight_box
 
 
 def _piece_functions(region: Region, xs):
@@ -42,17 +40,6 @@ def region_membership(region: Region, xs, tol: float = 1e-9):
             hit |= ok
         return hit
     return member
-
-
-def sample_region(region: Region, rng, k: int) -> np.ndarray:
-    box = np.array([[float(a), float(b)] for a, b in region.bounding_box()])
-    X = rng.uniform(box[:, 0], box[:, 1], size=(k, len(box)))
-    if region.kind == "ball":
-        c = np.array([float(v) for v in region.center])
-        d = rng.normal(size=(k, len(c)))
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        X = c + d * float(region.radius) * rng.uniform(size=(k, 1)) ** (1 / len(c))
-    return X
 
 
 def simulate(system: System, control, x0: np.ndarray, t_final: float, n_points: int = 400):
@@ -91,12 +78,19 @@ def find_unsafe_trajectory(system: System, control, rng, k: int = 200, t_final: 
     """First sampled start in Theta whose trajectory meets X_u (float evidence) or None."""
     unsafe = [region_membership(r, system.xs, tol=1e-6) for r in system.unsafe]
     for x0 in sample_region(system.initial, rng, k):
-        _, X = simulate(system, control, x0, t_final)
-        X = _refined(X, system)
-        for member in unsafe:
-            hit = member(X)
-            if hit.any():
-                return x0, X[int(np.argmax(hit))]
+        hit = _first_hit(system, control, x0, t_final, unsafe)
+        if hit is not None:
+            return x0, hit
+    return None
+
+
+def _first_hit(system: System, control, x0, t_final: float, unsafe: list):
+    """The first state of the simulated trajectory (refined) that meets X_u, or None."""
+    X = _refined(simulate(system, control, x0, t_final)[1], system)
+    for member in unsafe:
+        hit = member(X)
+        if hit.any():
+            return X[int(np.argmax(hit))]
     return None
 
 
@@ -265,9 +259,6 @@ def find_adversarial_trajectory(system: System, bnn, radius, rng, k: int = 100,
 
 def _attack(system, bnn, radius, rng, k, t_final, strategies, dt, switch_time, horizon,
             seeds_random, max_steps, n_mix, trace):
-    from fractions import Fraction
-    from .weights import network_range, weight_box
-
     unknown = [s for s in strategies if s not in STRATEGIES]
     if unknown:
         raise ValueError(f"unknown strategies {unknown} (known: {', '.join(STRATEGIES)})")
@@ -472,9 +463,6 @@ def find_constant_weight_violation(system: System, bnn, radius, x0, points, rng,
     make the output extreme (lo and hi) at each of `points`, then `n_random` random vertices;
     fixed-weight closed loops simulated with :func:`simulate`, hits with tol 0. Returns
     (description of the weights, hit point) or None (float simulation, testing only)."""
-    from fractions import Fraction
-    from .weights import weight_box
-
     W = weight_box(bnn, Fraction(float(radius)))
     unsafe = [region_membership(r, system.xs, tol=0) for r in system.unsafe]
     cands = [(f"the vertex of W minimizing u at {np.round(p, 4).tolist()}" if e == "lo" else
@@ -485,10 +473,7 @@ def find_constant_weight_violation(system: System, bnn, radius, x0, points, rng,
         w = mu + float(radius) * sd * rng.choice([-1.0, 1.0], size=len(mu))
         cands.append((f"random vertex {i} of W", bnn.params_from_vector(w)))
     for label, prm in cands:
-        _, X = simulate(system, lambda t, x, prm=prm: bnn.forward(x[None], prm)[0], x0, t_final)
-        X = _refined(X, system)
-        for member in unsafe:
-            hit = member(X)
-            if hit.any():
-                return label, X[int(np.argmax(hit))]
+        hit = _first_hit(system, lambda t, x, prm=prm: bnn.forward(x[None], prm)[0], x0, t_final, unsafe)
+        if hit is not None:
+            return label, hit
     return None

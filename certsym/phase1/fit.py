@@ -12,8 +12,12 @@ from fractions import Fraction
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import linprog
+from scipy.sparse import csr_matrix
 
 from certsym.errors import CertsymError
+from certsym.poly.polynomial import monomials as graded_monomials
 
 Terms = dict[tuple[int, ...], Fraction]
 
@@ -29,8 +33,7 @@ def monomials(n: int, degree: int) -> list[tuple[int, ...]]:
         raise CertsymError(f"number of variables must be a positive integer, got {n!r}")
     if not isinstance(degree, (int, np.integer)) or degree < 0:
         raise CertsymError(f"degree must be a non-negative integer, got {degree!r}")
-    from .polynomial import monomials as graded
-    return graded(int(n), int(degree))
+    return graded_monomials(int(n), int(degree))
 
 
 def design_matrix(points: np.ndarray, monos: Sequence[tuple[int, ...]]) -> np.ndarray:
@@ -142,9 +145,6 @@ def fit_minimax(bnn, points: np.ndarray, degree: int,
                 bits: int | None = DEFAULT_BITS) -> tuple[Terms, float]:
     """L-infinity polynomial fit over ``points`` by linear programming (HiGHS):
     minimize t subject to -t <= Phi c - y <= t. Returns (p_terms, max error of the rounded p)."""
-    from scipy.optimize import linprog
-    from scipy.sparse import csr_matrix
-
     x, y, monos, Phi, scale = _prepare(bnn, points, degree)
     A = Phi / scale
     # normalize the targets too so HiGHS's absolute tolerances are relative to the data
@@ -227,8 +227,6 @@ def trajectory_states(
     times; it stops when it leaves ``domain_box`` (terminal event) or the integrator fails
     (e.g. non-finite dynamics). Only recorded states inside the closed domain box are kept;
     initial states outside it are skipped."""
-    from scipy.integrate import solve_ivp
-
     g = _rng(rng)
     b = _box_array(domain_box)
     n = b.shape[0]

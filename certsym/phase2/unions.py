@@ -1,7 +1,7 @@
 """Safe weight sets made of several boxes: a branch-and-bound union, and the paper's sampling.
 
-Both return disjoint weight boxes, each verified by its own rigorous cover (weights.build_cover);
-the mass of the union is the sum of the boxes' masses (weights.box_mass_lower, arb). Float
+Both return disjoint weight boxes, each verified by its own rigorous cover (cover.build_cover);
+the mass of the union is the sum of the boxes' masses (mass.box_mass_lower, arb). Float
 computations here (sensitivities, mass estimates for ordering) only steer the search.
 
 Branch and bound (`grow_union`): around a verified core box C (S or the shaped box) take an
@@ -27,7 +27,10 @@ from fractions import Fraction
 
 import numpy as np
 
-from . import weights as Wt
+from tqdm import tqdm
+
+from certsym.phase2.cover import build_cover
+from certsym.phase2.network_bounds import weight_box
 
 
 def _log_mass_estimate(lo, hi, mu, sd) -> float:
@@ -48,7 +51,7 @@ def _log_mass_estimate(lo, hi, mu, sd) -> float:
 
 
 def _verify(tests, bnn, root, lo, hi, max_boxes):
-    cover = Wt.build_cover(tests, bnn, Wt.weight_box(bnn, lo_vec=lo, hi_vec=hi), root, max_boxes)
+    cover = build_cover(tests, bnn, weight_box(bnn, lo_vec=lo, hi_vec=hi), root, max_boxes)
     return cover if cover.complete else None
 
 
@@ -78,11 +81,12 @@ def outer_radii(core_lo, core_hi, mu, sd, grow: float, cap: float = 8.0) -> list
     return out
 
 
-def grow_union(tests, bnn, root, core, sens, log, max_boxes: int, deadline: float,
+def grow_union(tests, bnn, root, core, sens, log, max_boxes: int, deadline: float | None,
                leaf_budget: int, grow: float = 1.1, max_pieces: int = 48,
-               max_depth: int = 6):
+               max_depth: int = 6, max_tests: int | None = None):
     """Verified disjoint boxes outside the core (core = (lo, hi, cover)); see the module text.
-    Returns [(lo, hi, cover)] (the core not included)."""
+    Stops after max_pieces kept, max_tests boxes tested or at the deadline (time.time(); None:
+    none). Returns [(lo, hi, cover)] (the core not included)."""
     mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
     core_lo, core_hi, core_cover = core
     rho = outer_radii(core_lo, core_hi, mu, sd, grow)
@@ -96,10 +100,10 @@ def grow_union(tests, bnn, root, core, sens, log, max_boxes: int, deadline: floa
     kept, leaves, tested = [], core_cover.leaves, 0
     # a piece whose cover needs far more leaves than the core's is abandoned early
     max_boxes = min(max_boxes, 4 * core_cover.leaves + 2000)
-    from tqdm import tqdm
     bar = tqdm(total=max_pieces, desc="weight-space branch and bound", unit="box",
                leave=False, disable=None)
-    while heap and len(kept) < max_pieces and time.time() < deadline:
+    while (heap and len(kept) < max_pieces and (max_tests is None or tested < max_tests)
+           and (deadline is None or time.time() < deadline)):
         neg, _, depth, lo, hi = heapq.heappop(heap)
         if neg == math.inf:
             continue
@@ -134,7 +138,7 @@ def _disjoint(lo, hi, boxes) -> bool:
 
 
 def sampled_boxes(tests, bnn, root, delta: Fraction, count: int, rng, log, max_boxes: int,
-                  deadline: float, leaf_budget: int, max_pieces: int = 48,
+                  deadline: float | None, leaf_budget: int, max_pieces: int = 48,
                   avoid=()):
     """The paper's Algorithm 1, made sound: boxes w' +- delta*sigma at posterior samples w',
     kept when verified and disjoint from the boxes kept before. Returns [(lo, hi, cover)]."""
@@ -142,7 +146,7 @@ def sampled_boxes(tests, bnn, root, delta: Fraction, count: int, rng, log, max_b
     kept, leaves = [], 0
     avoid = list(avoid)
     for _ in range(count):
-        if time.time() > deadline or len(kept) >= max_pieces:
+        if (deadline is not None and time.time() > deadline) or len(kept) >= max_pieces:
             break
         z = rng.standard_normal(len(mu))
         centre = [m + Fraction(round(float(v) * 1024), 1024) * s for m, v, s in zip(mu, z, sd)]

@@ -14,7 +14,7 @@ from itertools import combinations_with_replacement
 import flint
 import sympy as sp
 
-from .errors import CertsymError
+from certsym.errors import CertsymError
 
 
 def context(n: int):
@@ -72,6 +72,14 @@ def monomials(n: int, degree: int) -> list[tuple[int, ...]]:
                 e[i] += 1
             out.append(tuple(e))
     return out
+
+
+def even_ceil(d: int) -> int:
+    return d + (d % 2)
+
+
+def even_floor(d: int) -> int:
+    return max(0, d - (d % 2))
 
 
 def monomial(exponent, n: int):

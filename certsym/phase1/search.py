@@ -24,19 +24,16 @@ congruence). Every solve is only a hint: the exact stage (proof.py) proves each 
 """
 from __future__ import annotations
 
-import itertools
 import time
-from dataclasses import dataclass, field
-from fractions import Fraction
 
 import cvxpy as cp
 import numpy as np
 
-from . import polynomial as P
-from .errors import NotCertified
-from .sos import FixedPoly, LinPoly, SOSProgram, encode_monomials, solve
-from .system import System
-from .taylor import affine_in_control, taylor_model
+from certsym.errors import NotCertified
+from certsym.phase1.problem import BarrierProblem, Vertex
+from certsym.phase1.sos_program import FixedPoly, LinPoly, SOSProgram, encode_monomials, solve
+from certsym.poly import polynomial as P
+from certsym.poly.polynomial import even_ceil, even_floor
 
 T_MIN = 1e-4          # the margin the level-set condition keeps while gamma grows
 TS_HARD = 1e-3        # set margin (B(theta_c) = 1 units) the decoupled B step keeps
@@ -45,127 +42,6 @@ TS_HARD = 1e-3        # set margin (B(theta_c) = 1 units) the decoupled B step k
 # search and again in the exact stage. Larger programs are refused up front.
 MAX_GRAM = 100
 
-
-def even_ceil(d: int) -> int:
-    return d + (d % 2)
-
-
-def even_floor(d: int) -> int:
-    return max(0, d - (d % 2))
-
-
-@dataclass
-class DynamicsModel:
-    """f_i(x, u) in F0 + R0 + (F1 + R1) u on `box`, in x coordinates (exact)."""
-    state: str
-    F0: object
-    R0: tuple[Fraction, Fraction]
-    F1: object
-    R1: tuple[Fraction, Fraction]
-    box: list[tuple[Fraction, Fraction]]
-
-
-@dataclass
-class Vertex:
-    e_sign: int                        # e = e_sign * gamma
-    delta0: tuple[Fraction, ...]       # x units
-    delta1: tuple[Fraction, ...]
-
-
-@dataclass
-class BarrierProblem:
-    system: System
-    p: object                          # flint poly in x
-    models: list[DynamicsModel]
-    center: list[Fraction]
-    scale: list[Fraction]
-    deg_B: int
-    # y-coordinate data (exact)
-    F0y: list = field(default_factory=list)
-    F1y: list = field(default_factory=list)
-    py: object = None
-    theta: tuple = ((), ())
-    pieces: list = field(default_factory=list)
-    lie: tuple = ((), ())
-    vertices: list[Vertex] = field(default_factory=list)
-    theta_center_y: list[float] = field(default_factory=list)
-
-    @property
-    def n(self) -> int:
-        return self.system.n
-
-
-def build_models(system: System, degree: int) -> list[DynamicsModel]:
-    box = system.lie_bounding_box()
-    models = []
-    for name, f in zip(system.states, system.dynamics):
-        f0, f1 = affine_in_control(f, system.u)
-        parts = []
-        for part in (f0, f1):
-            terms, rem = taylor_model(part, system.xs, box, degree) if box is not None else \
-                (_poly_terms_or_fail(part, system), (Fraction(0), Fraction(0)))
-            parts.append((P.from_terms(terms, system.n), rem))
-        models.append(DynamicsModel(name, parts[0][0], parts[0][1], parts[1][0], parts[1][1],
-                                    box if box is not None else []))
-    return models
-
-
-def _poly_terms_or_fail(expr, system):
-    poly = P.from_sympy(expr, system.xs, f"{system.name}: dynamics term {expr}")
-    return P.to_terms(poly)
-
-
-def _scaling(system: System) -> tuple[list[Fraction], list[Fraction]]:
-    box = system.lie_bounding_box() or system.domain.bounding_box()
-    center, scale = [], []
-    for lo, hi in box:
-        c = (lo + hi) / 2
-        s = (hi - lo) / 2
-        # simple numbers keep the exact certificate small
-        c = Fraction(round(c * 64), 64)
-        s = Fraction(max(1, round(s * 16)), 16) if s > 0 else Fraction(1)
-        center.append(c)
-        scale.append(s)
-    return center, scale
-
-
-def make_problem(system: System, p, deg_B: int, taylor_degree: int = 5) -> BarrierProblem:
-    models = build_models(system, taylor_degree)
-    center, scale = _scaling(system)
-    prob = BarrierProblem(system, p, models, center, scale, deg_B)
-    sub = lambda poly: P.affine_substitution(poly, center, scale)
-    prob.F0y = [sub(m.F0) / P.fmpq_of(s) for m, s in zip(models, scale)]
-    prob.F1y = [sub(m.F1) / P.fmpq_of(s) for m, s in zip(models, scale)]
-    prob.py = sub(p)
-    xs = system.xs
-
-    def exact_list(exprs, where):
-        return [sub(P.from_sympy(g, xs, where)) for g in exprs]
-
-    th_i, th_e = system.initial.constraints(xs)
-    prob.theta = (exact_list(th_i, "initial set"), exact_list(th_e, "initial set"))
-    dom_i, dom_e = system.domain.constraints(xs)
-    dom_i, dom_e = exact_list(dom_i, "domain"), exact_list(dom_e, "domain")
-    prob.pieces = []
-    for ineqs, eqs in system.unsafe_pieces():
-        prob.pieces.append((exact_list(ineqs, "unsafe set") + dom_i,
-                            exact_list(eqs, "unsafe set") + dom_e))
-    lie_i, lie_e = system.lie_region()
-    prob.lie = (exact_list(lie_i, "Lie region"), exact_list(lie_e, "Lie region"))
-    choices0 = [sorted({m.R0[0], m.R0[1]}) for m in models]
-    choices1 = [sorted({m.R1[0], m.R1[1]}) for m in models]
-    for e_sign in (-1, 1):
-        for d0 in itertools.product(*choices0):
-            for d1 in itertools.product(*choices1):
-                prob.vertices.append(Vertex(e_sign, tuple(d0), tuple(d1)))
-    tb = system.initial.bounding_box()
-    tc = [(a + b) / 2 for a, b in tb]
-    prob.theta_center_y = [float((c - cc) / s) for c, cc, s in zip(tc, center, scale)]
-    return prob
-
-
-# ---------------------------------------------------------------------------------------
-# numerical search
 
 def _fixed(poly, n) -> FixedPoly:
     return FixedPoly.from_floats(P.to_floats(poly), n)
@@ -340,7 +216,7 @@ class Search:
         g = float(gblock.var.value[0]) if gamma is None else gamma
         return lambdas, g, float(tblock.var.value[0])
 
-    def run(self, max_rounds: int = 40, gamma_rounds: int = 30, time_budget: float = 40.0):
+    def run(self, max_rounds: int = 40, gamma_rounds: int = 30, time_budget: float | None = None):
         """Candidates (B, gamma), best gamma first: feasibility at gamma = 0 by alternation,
         then gamma grown by coordinate ascent. Each is only a hint for the exact stage.
 
@@ -348,7 +224,7 @@ class Search:
         up, the search stops with what it has (a feasible B at gamma = 0 is still required).
         """
         t_start = time.time()
-        over = lambda: time.time() - t_start > time_budget
+        over = lambda: time_budget is not None and time.time() - t_start > time_budget  # noqa: E731
         best = None
         for c0 in (-1.0, -0.1, 0.0, 0.1):
             lam = [FixedPoly(np.zeros(1, np.int64), np.array([c0]))] * len(self.prob.vertices)

@@ -25,13 +25,14 @@ each one is bounded rigorously:
    are repeated products. Constants such as pi are models ``mid + [lo - mid, hi - mid]`` with
    ``[lo, hi]`` an arb enclosure.
 
-3. Univariate functions g (sin, cos, tan, exp, log, atan, cot, sec, csc, integer powers of
-   sin/cos/tan/exp such as ``cos(x)**-2``, and rational powers ``u**q``) applied to a model U.
+3. Univariate functions g (sin, cos, tan, exp, the functions a system file may use, integer
+   powers of them such as ``cos(x)**-2``, and rational powers ``u**q``, e.g. sqrt) applied to a
+   model U.
    Let ``[a, b]`` enclose the range of U over the box (from 1. and U's remainder) and let c be a
    rational expansion point in ``[a, b]``. First the absence of singularities of g on
-   ``[a, b]`` is DECIDED (the poles of tan, sec, ... are the points ``(k + 1/2)*pi`` or
-   ``k*pi``; we compare the rational endpoints with arb enclosures of those points, raising
-   precision until the comparison is certain; log and fractional powers need ``a > 0``,
+   ``[a, b]`` is DECIDED (the poles of tan and of negative powers of cos are the points
+   ``(k + 1/2)*pi``, those of negative powers of sin and tan ``k*pi``; we compare the rational endpoints with arb enclosures of those points, raising
+   precision until the comparison is certain; fractional powers need ``a > 0``,
    negative powers need ``0 not in [a, b]``). If a singularity is present we refuse with a
    CertsymError. Otherwise g is analytic on ``[a, b]`` and Taylor's theorem with the Lagrange
    remainder gives, for every t in ``[a, b]`` and any order D >= degree,
@@ -146,18 +147,15 @@ def taylor_model(
     states: list[sympy.Symbol],
     box: list[tuple[Fraction, Fraction]],
     degree: int,
-    pieces: int = 1,
 ) -> tuple[TermDict, tuple[Fraction, Fraction]]:
     """Return (P, (lo, hi)) with rational P of total degree <= degree such that
     expr(x) - P(x) lies in [lo, hi] for EVERY x in the box (rigorous).
 
     A polynomial with rational coefficients is returned exactly, whatever its degree, with
-    remainder (0, 0). ``pieces`` must be 1 (piecewise models are not implemented).
+    remainder (0, 0).
     """
     expr = sympy.sympify(expr)
     states = list(states)
-    if pieces != 1:
-        raise CertsymError(f"piecewise Taylor models are not implemented (pieces={pieces}, use 1)")
     if not isinstance(degree, int) or degree < 0:
         raise CertsymError(f"Taylor model degree must be a non-negative integer, got {degree!r}")
     if len(box) != len(states):
@@ -556,7 +554,7 @@ def _local_error_bound(g: "_Univariate", taylor: list[fmpq], c: fmpq, a: fmpq, b
 class _Univariate:
     """A univariate function: ``series(x, n)`` gives arb enclosures of g^(k)(x)/k!, k < n,
     valid for every point of the ball x. ``poles`` are offsets o such that g is singular at
-    (k + o)*pi for every integer k; ``need_positive``: g needs argument > 0 (log, u**q);
+    (k + o)*pi for every integer k; ``need_positive``: g needs argument > 0 (u**q);
     ``pole_at_zero``: g is singular at 0 (negative powers)."""
 
     series_fn: Callable[[arb_series], arb_series]
@@ -616,12 +614,7 @@ _FUNCTIONS: dict[type, _Univariate] = {
     sympy.sin: _Univariate(lambda s: s.sin()),
     sympy.cos: _Univariate(lambda s: s.cos()),
     sympy.tan: _Univariate(lambda s: s.tan(), poles=(_HALF,)),
-    sympy.cot: _Univariate(lambda s: s.cos() / s.sin(), poles=(_ZERO,)),
-    sympy.sec: _Univariate(lambda s: 1 / s.cos(), poles=(_HALF,)),
-    sympy.csc: _Univariate(lambda s: 1 / s.sin(), poles=(_ZERO,)),
     sympy.exp: _Univariate(lambda s: s.exp()),
-    sympy.log: _Univariate(lambda s: s.log(), need_positive=True),
-    sympy.atan: _Univariate(lambda s: s.atan()),
 }
 # Poles of f and zeros of f, for the direct models of f(u)**n.
 _POWERABLE: dict[type, tuple[tuple[fmpq, ...], tuple[fmpq, ...]]] = {

@@ -15,7 +15,7 @@ from __future__ import annotations
 import flint
 import numpy as np
 
-from . import polynomial as P
+from certsym.poly import polynomial as P
 
 
 def round_dyadic(value: float, bits: int) -> flint.fmpq:

@@ -8,13 +8,21 @@ import re
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from fractions import Fraction
 from pathlib import Path
 
-from . import certificate
-from .system import load_system
+import numpy as np
+from mpmath import iv
+from tqdm import tqdm
 
-ROOT = Path(__file__).resolve().parents[1]
+from certsym.errors import CertsymError
+from certsym.io import certificate
+from certsym.io.controller import BNN
+from certsym.io.system import load_system
+from certsym.phase2.network_bounds import network_range, weight_box
+
+ROOT = Path(__file__).resolve().parents[2]
 BENCH_DIR = ROOT / "examples" / "benchmarks"
 VARIANT_DIR = ROOT / "examples" / "variants"
 RESULTS_DIR = ROOT / "docs" / "results"      # tables and timings (certificates/ holds only certificates)
@@ -142,11 +150,8 @@ def main(names: list[str], out_dir: Path, extra: list[str], write_readme: bool, 
     names = names or ORDER
     unknown = [n for n in names if not toml_path(n).exists()]
     if unknown:
-        from .errors import CertsymError
         raise CertsymError(f"unknown benchmark(s): {', '.join(unknown)}")
     t0 = time.time()
-    from concurrent.futures import ThreadPoolExecutor
-    from tqdm import tqdm
     with ThreadPoolExecutor(max(1, jobs)) as pool:
         futures = [pool.submit(run_one, n, out_dir, extra, log) for n in names]
         rows = [f.result() for f in tqdm(futures, desc="benchmarks", unit="system", disable=None)]
@@ -176,19 +181,15 @@ def interval_throughput(name: str = "unstable_lds", n_boxes: int = 100_000, n_mp
                         log=print) -> dict:
     """Box checks per second: the verified numpy kernel against mpmath.iv on the same boxes
     (a network range over an input box and the weight box mu +- 2 sigma)."""
-    import numpy as np
-    from mpmath import iv
-    from . import weights as Wt
-    from .controller import BNN
     system = load_system(toml_path(name))
     bnn = BNN.load(system.weights_path, system.n)
-    W = Wt.weight_box(bnn, Fraction(2))
+    W = weight_box(bnn, Fraction(2))
     rng = np.random.default_rng(0)
     box = np.array([[float(a), float(b)] for a, b in system.lie_bounding_box()])
     lo = rng.uniform(box[:, 0], box[:, 1], size=(n_boxes, system.n))
     hi = lo + 0.01 * (box[:, 1] - box[:, 0])
     t0 = time.perf_counter()
-    Wt.network_range(bnn, W, lo, hi)
+    network_range(bnn, W, lo, hi)
     t_np = time.perf_counter() - t0
     ivx = lambda a, b: iv.mpf([float(a), float(b)])
     Wiv = {p: [[ivx(l, h) for l, h in zip(rl, rh)] for rl, rh in

@@ -21,7 +21,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sps
 
-from .errors import CertsymError
+from certsym.errors import CertsymError
 
 RADIX = 64          # exponents stay below this in every program
 

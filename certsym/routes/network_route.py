@@ -15,6 +15,7 @@ barrier.level_set = "cover".
 
 from __future__ import annotations
 
+import itertools
 import time
 from fractions import Fraction
 
@@ -22,13 +23,20 @@ import numpy as np
 import sympy as sp
 from scipy.optimize import linprog
 
-from . import exact as X
-from . import polynomial as P
-from . import weights as Wt
-from .barrier import _scaling
-from .errors import CertsymError, NotCertified
-from .simulate import dynamics_function, sample_region
-from .system import System
+from tqdm import tqdm
+
+from certsym.errors import CertsymError, NotCertified
+from certsym.io import certificate
+from certsym.io.system import System, dynamics_function, sample_region
+from certsym.phase1 import exact as X
+from certsym.phase1.problem import make_problem, scaling
+from certsym.phase1.proof import barrier_section, piece_boxes, prove_set_claims
+from certsym.phase2.cover import build_cover, cover_root
+from certsym.phase2.leaf_tests import LeafTests
+from certsym.phase2.network_bounds import network_range, weight_box
+from certsym.phase2.section import certify_weights
+from certsym.poly import polynomial as P
+from certsym.version import __version__
 
 
 class Samples:
@@ -63,7 +71,6 @@ class Samples:
     def _corners(region):
         if region.kind != "box":
             return np.zeros((0, len(region.box or region.center)))
-        import itertools
         return np.array([c for c in itertools.product(*[(float(a), float(b))
                                                         for a, b in region.box])])
 
@@ -100,7 +107,7 @@ class NetworkBarrierLP:
 
     def __init__(self, system: System, bnn, deg_B: int, samples: Samples):
         self.system, self.bnn, self.deg_B = system, bnn, deg_B
-        self.center, self.scale = _scaling(system)
+        self.center, self.scale = scaling(system)
         self.c = np.array([float(v) for v in self.center])
         self.s = np.array([float(v) for v in self.scale])
         self.basis = P.monomials(system.n, deg_B)
@@ -153,7 +160,7 @@ class NetworkBarrierLP:
         lies where |B_prev| <= rho; the level-set condition is imposed on that band
         (lambda = 0 there), sampled densely by projecting onto the zero set of B_prev.
         Returns (B, t) of the last round."""
-        W = Wt.weight_box(self.bnn, Fraction(r).limit_denominator(2 ** 20))
+        W = weight_box(self.bnn, Fraction(r).limit_denominator(2 ** 20))
         Mt, _ = self.features(self.samples.theta)
         Mu, _ = self.features(self.samples.unsafe)
         tc = np.array([(float(a_) + float(b_)) / 2 for a_, b_ in self.system.initial.bounding_box()])
@@ -165,7 +172,7 @@ class NetworkBarrierLP:
         t = -np.inf
         for k in range(rounds):
             lie = np.vstack([self.samples.lie, self.zero_set_points(bprev)])
-            ulo, uhi = Wt.network_range(self.bnn, W, lie, lie)
+            ulo, uhi = network_range(self.bnn, W, lie, lie)
             M, G = self.features(lie)
             F0, F1 = self.drift(lie)
             a = np.einsum("kci,ki->kc", G, F0)
@@ -196,8 +203,8 @@ class NetworkBarrierLP:
 
     def solve(self, r: float, lam: float, extra_lie=None):
         lie = self.samples.lie if extra_lie is None else np.vstack([self.samples.lie, extra_lie])
-        W = Wt.weight_box(self.bnn, Fraction(r).limit_denominator(2 ** 20))
-        ulo, uhi = Wt.network_range(self.bnn, W, lie, lie)
+        W = weight_box(self.bnn, Fraction(r).limit_denominator(2 ** 20))
+        ulo, uhi = network_range(self.bnn, W, lie, lie)
         M, G = self.features(lie)
         F0, F1 = self.drift(lie)
         a = np.einsum("kci,ki->kc", G, F0)
@@ -280,7 +287,6 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
                 hi = mid
         return sorted(results, key=lambda z: -z[0]), lp
     lo, hi = 0.0, r_max
-    from tqdm import tqdm
     for _ in tqdm(range(steps), desc="network LP radius", unit="step", leave=False, disable=None):
         if late():
             break
@@ -302,21 +308,22 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
 
 def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: int = 0,
             log=print, max_boxes: int = 200_000, cegis_rounds: int = 4, t_min: float = 1e-4,
-            time_budget: float = 180.0, improve_budget: float = 240.0, improve_rounds: int = 6):
-    """The whole network route: LP hint, exact Theta/X_u claims, rigorous cover.
+            time_budget: float | None = None, improve_budget: float | None = None,
+            improve_rounds: int = 6, phase2_time: float | None = None):
+    """The whole network route: LP hint, exact Theta/X_u claims, rigorous cover. Time limits in
+    seconds: time_budget (phase 1), improve_budget (radius rounds), phase2_time (each phase 2).
 
     Returns the certificate dict (barrier with level_set "cover", and weights)."""
-    from . import __version__
-    from .barrier import make_problem
-    from .pipeline import barrier_section, prove_set_claims
     t0 = time.time()
-    deadline = t0 + time_budget           # phase 1 of this route; phase 2 has its own budget
-    candidates, lp = search(system, bnn, deg_B, log, seed=seed, deadline=t0 + time_budget / 2)
+    # time limits (None: none; the counts cegis_rounds, improve_rounds and the LP's steps stop it)
+    deadline = None if time_budget is None else t0 + time_budget   # phase 2 has its own budget
+    candidates, lp = search(system, bnn, deg_B, log, seed=seed,
+                            deadline=None if time_budget is None else t0 + time_budget / 2)
     n = system.n
     zero = P.context(n).from_dict({})
     prob = make_problem(system, zero, deg_B, taylor_degree)
     failures = []
-    root = Wt.cover_root(system)
+    root = cover_root(system)
     lie_ineqs = [P.from_sympy(g, system.xs) for g in system.lie_region()[0]]
     rng = np.random.default_rng(seed + 1)
 
@@ -324,15 +331,14 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         B_y, B_x = barrier_in_x(B_num, prob.center, prob.scale, n)
         claims = prove_set_claims(prob, B_y, log)
         barrier = barrier_section(system, prob, None, None, B_x, claims)
-        return {"format": "certsym-certificate", "schema_version": 2, "barrier": barrier,
-                "meta": {"generator": f"certsym {__version__}", "route": "network",
-                         "deg_B": deg_B, "lp_radius": r_lp, "lp_lambda": lam,
-                         "taylor_degree": taylor_degree}}
+        return certificate.assemble(barrier, {"generator": f"certsym {__version__}", "route": "network",
+                                              "deg_B": deg_B, "lp_radius": r_lp, "lp_lambda": lam,
+                                              "taylor_degree": taylor_degree})
 
     for r_lp, lam, B_num in _spread(candidates):
         cert = None
         for round_ in range(cegis_rounds + 1):
-            if time.time() > deadline:
+            if deadline is not None and time.time() > deadline:
                 failures.append(f"r = {r_lp:.3f}: time budget of {time_budget:.0f} s used up")
                 cert = None
                 break
@@ -346,8 +352,8 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
                     failures.append(f"r = {r_lp:.3f}: {exc}")
                     break
                 continue
-            tests = Wt.LeafTests(cert["barrier"], n, lie_ineqs, "state-wise")
-            cover = Wt.build_cover(tests, bnn, Wt.weight_box(bnn, Fraction(0)), root,
+            tests = LeafTests(cert["barrier"], n, lie_ineqs, "state-wise")
+            cover = build_cover(tests, bnn, weight_box(bnn, Fraction(0)), root,
                                    max_boxes=max_boxes)
             if cover.complete:
                 break
@@ -367,7 +373,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         cert["meta"]["time_phase1_s"] = round(time.time() - t0, 2)
         feedback = {}
         try:
-            section, stats = Wt.certify_weights(cert, system, bnn, "state-wise", log=log,
+            section, stats = certify_weights(cert, system, bnn, "state-wise", log=log, time_budget=phase2_time,
                                                 max_boxes=max_boxes, feedback=feedback)
         except NotCertified as exc:
             failures.append(f"r = {r_lp:.3f}: {exc}")
@@ -376,7 +382,9 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         cert["weights"] = section
         cert["meta"]["phase2"] = stats
         return _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, log,
-                            max_boxes, rng, t_min, time.time() + improve_budget, improve_rounds)
+                            max_boxes, rng, t_min,
+                            None if improve_budget is None else time.time() + improve_budget, improve_rounds,
+                            phase2_time)
     raise NotCertified(f"{system.name}: network route failed for every LP candidate "
                        f"(deg B = {deg_B}): {failures[0] if failures else 'no candidate'}")
 
@@ -386,7 +394,7 @@ def _mass(cert) -> Fraction:
 
 
 def _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, log, max_boxes,
-                 rng, t_min, deadline, rounds):
+                 rng, t_min, deadline, rounds, phase2_time=None):
     """Counterexample-guided growth of the verified radius: the cover's open leaves at the
     smallest radius that failed are states where B's condition fails for the network (or
     is not yet proved); they join the LP's samples and B is re-fitted (trust region) at the
@@ -395,7 +403,7 @@ def _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, l
     for k in range(rounds):
         boxes = feedback.get("open_boxes")
         r_ok = cert["meta"]["phase2"]["uniform_r_float"]
-        if boxes is None or time.time() > deadline:
+        if boxes is None or (deadline is not None and time.time() > deadline):
             break
         centers = boxes.mean(axis=2)
         pick = rng.choice(len(centers), size=min(len(centers), 2000), replace=False)
@@ -416,7 +424,7 @@ def _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, l
             cand = make_cert(B_new, target, lam)
             cand["meta"]["time_phase1_s"] = cert["meta"]["time_phase1_s"]
             feedback = {}
-            section, stats = Wt.certify_weights(cand, system, bnn, "state-wise", log=log,
+            section, stats = certify_weights(cand, system, bnn, "state-wise", log=log, time_budget=phase2_time,
                                                 max_boxes=max_boxes, feedback=feedback)
         except CertsymError as exc:
             log(f"  radius round {k + 1}: not certified ({exc})")
@@ -433,13 +441,11 @@ def _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, l
 def _densify_sets(lp, B_num, r, lam, rng, log, k: int = 100_000, keep: int = 1000):
     """A set claim failed: the worst of many fresh samples of Theta and X_u (where B is
     smallest on Theta, largest on X_u) join the LP's samples and B is solved again."""
-    from .simulate import sample_region
     b = np.array([B_num.get(e, 0.0) for e in lp.basis])
     system = lp.system
     theta = sample_region(system.initial, rng, k)
     v = lp.features(theta)[0] @ b
     lp.samples.theta = np.vstack([lp.samples.theta, theta[np.argsort(v)[:keep]]])
-    from .pipeline import piece_boxes
     parts = [sample_region(reg, rng, k) for reg in system.unsafe if reg.kind in ("box", "ball")]
     for region, box in zip([reg for reg in system.unsafe for _ in reg.pieces(system.xs)],
                            piece_boxes(system)):

@@ -16,11 +16,13 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 
+import numpy as np
 import sympy as sp
 
-from .controller import file_sha256
-from .errors import CertsymError
-from .polynomial import rational_str
+from certsym.errors import CertsymError
+from certsym.io.certificate import parse_file
+from certsym.io.controller import file_sha256
+from certsym.poly.polynomial import rational_str
 
 ENCLOSURE_BITS = 40          # irrational bounds are enclosed by k / 2**40
 ALLOWED_FUNCTIONS = {"sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp,
@@ -332,14 +334,26 @@ def _intersection_witness(theta: Region, unsafe: Region, xs):
     return None
 
 
+def dynamics_function(system: System):
+    """The float dynamics (x, u) -> dx/dt (numpy), for sampling and simulation."""
+    f = sp.lambdify([system.xs, system.u], system.dynamics, "numpy")
+    return lambda x, u: np.array(f(list(x), u), dtype=float).reshape(-1)
+
+
+def sample_region(region: Region, rng, k: int) -> np.ndarray:
+    """k float points uniform in a box region's box or in a ball (other kinds: their bounding box)."""
+    box = np.array([[float(a), float(b)] for a, b in region.bounding_box()])
+    X = rng.uniform(box[:, 0], box[:, 1], size=(k, len(box)))
+    if region.kind == "ball":
+        c = np.array([float(v) for v in region.center])
+        d = rng.normal(size=(k, len(c)))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        X = c + d * float(region.radius) * rng.uniform(size=(k, 1)) ** (1 / len(c))
+    return X
+
+
 def load_system(path) -> System:
-    path = Path(path)
-    if not path.is_file():
-        raise CertsymError(f"{path}: no such system file")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise CertsymError(f"{path}: malformed TOML ({exc})") from None
+    path, data = parse_file(path, "system", tomllib.loads, (tomllib.TOMLDecodeError,), "malformed TOML")
     where = path.name
     for key in ("name", "states", "control", "dynamics", "domain", "initial", "unsafe",
                 "controller"):

@@ -1,0 +1,188 @@
+"""The public Python API of certsym; the command line (cli.py) is a thin layer on it.
+
+    import certsym
+    result = certsym.generate("examples/benchmarks/dubins_car.toml", output="/tmp/dubins.json")
+    print(result.verdict.verdict, result.route, result.box_radius, float(result.mass))
+    check = certsym.check("/tmp/dubins.json", system="examples/benchmarks/dubins_car.toml")
+    assert check.accepted
+
+Options are those of the command line (generate.Options: route, deg_p, deg_b, fit, ...,
+weight_set, union_time, ...). Errors are certsym.errors.CertsymError (bad input) and its
+subclass NotCertified (no certificate found, with the reason). Every certificate returned has
+passed the independent checker; it is written (atomically) only when `output` is given.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from fractions import Fraction
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from certsym import checker, generator as G
+from certsym.errors import CertsymError, NotCertified
+from certsym.io import certificate
+from certsym.io.controller import BNN
+from certsym.io.system import System
+from certsym.tools import latex, plot
+from certsym.tools.simulate import find_unsafe_trajectory
+
+
+class LoadedSystem(NamedTuple):
+    """A system file and the Bayesian network it names."""
+    system: System
+    bnn: BNN
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """The independent checker's verdict (docs/CERTIFICATE.md, "Checker verdict")."""
+    verdict: str                      # "ACCEPT" or "REJECT"
+    reasons: list
+    system: str
+    gamma: str | None                 # None on the network route (level_set cover)
+    mass: Fraction | None             # the claimed mass lower bound, on ACCEPT
+    box_radius: Fraction | None       # radius (or inner radius) of the first weight box
+    mass_recomputed: str | None       # the checker's own lower bound (a decimal, rounded down)
+
+    @property
+    def accepted(self) -> bool:
+        return self.verdict == "ACCEPT"
+
+    @classmethod
+    def of(cls, r: dict) -> "CheckResult":
+        frac = lambda v: None if v is None else Fraction(v)  # noqa: E731
+        return cls(r["verdict"], list(r["reasons"]), r["system"], r["gamma"],
+                   frac(r["mass_lower_bound"]), frac(r["box_radius"]), r["mass_recomputed"])
+
+
+@dataclass(frozen=True)
+class GenerateResult:
+    """A checked certificate and its figures."""
+    certificate: dict
+    verdict: CheckResult
+    route: str                        # "sos" or "network"
+    uniform_radius: float | None      # r of S = mu +- r sigma (float), phase 2
+    box_radius: Fraction | None       # radius or inner radius of the first box (exact)
+    mass: Fraction | None             # the proven mass lower bound of W
+    timings: dict = field(default_factory=dict)   # seconds: phase1, phase2, union, total
+    path: Path | None = None          # where it was written, if anywhere
+
+
+def load_system(path) -> LoadedSystem:
+    """Read a system file (examples/benchmarks/README.md) and its network."""
+    return LoadedSystem(*G.load(path))
+
+
+def _options(options: dict) -> G.Options:
+    return G.Options().with_changes(**options)
+
+
+def _result(cert: dict, verdict: dict, started: float, out: Path | None) -> GenerateResult:
+    meta, w = cert.get("meta", {}), cert.get("weights")
+    p2 = meta.get("phase2", {})
+    timings = {k: meta.get(f"time_{k}_s", p2.get(f"time_{k}_s")) for k in ("phase1", "phase2", "union")}
+    timings["total"] = round(time.time() - started, 2)
+    return GenerateResult(cert, CheckResult.of(verdict), meta.get("route", "sos"), p2.get("uniform_r_float"),
+                          CheckResult.of(verdict).box_radius,
+                          Fraction(w["mass_lower_bound"]) if w else None, timings, out)
+
+
+def _diagnosis(system: System, bnn: BNN, seed: int) -> str | None:
+    """A simulated trajectory of the mean network from Theta into X_u, if one is found
+    (testing, not proof: it explains why no certificate can exist)."""
+    hit = find_unsafe_trajectory(system, lambda t, x: bnn.forward(x[None])[0],
+                                 np.random.default_rng(seed), k=100)
+    if hit is None:
+        return None
+    return (f"the mean network's closed loop from {np.round(hit[0], 4).tolist()} reaches X_u at "
+            f"{np.round(hit[1], 4).tolist()} (simulation): no certificate can exist for this network")
+
+
+def generate(system_path, output=None, log=G.log_stderr, **options) -> GenerateResult:
+    """Both phases by options['route'] (best, network, sos) and the weight set; checked, and
+    written to `output` when given."""
+    t0 = time.time()
+    opts = _options(options)
+    system, bnn = G.load(system_path)
+    try:
+        cert = G.both(system, bnn, opts, log)
+    except NotCertified as exc:
+        why = _diagnosis(system, bnn, opts.seed)
+        raise NotCertified(f"{why}; {exc}" if why else str(exc)) from None
+    cert["meta"]["system_file"] = str(Path(system_path))
+    out = None if output is None else Path(output)
+    return _result(cert, G.finish(cert, system, out), t0, out)
+
+
+def barrier(system_path, output=None, log=G.log_stderr, **options) -> GenerateResult:
+    """Phase 1 alone (the paper's route); checked, and written to `output` when given."""
+    t0 = time.time()
+    opts = _options(options)
+    system, bnn = G.load(system_path)
+    cert = G.barrier(system, bnn, opts, log)
+    verdict = G.check(cert, system)
+    cert["meta"]["system_file"] = str(Path(system_path))
+    out = None if output is None else Path(output)
+    if out is not None:
+        certificate.write(cert, out)
+    return _result(cert, verdict, t0, out)
+
+
+def system_of(cert: dict, given=None):
+    """The system file a certificate names (meta.system_file), unless one is given."""
+    if given:
+        return given
+    path = cert.get("meta", {}).get("system_file")
+    if not path:
+        raise CertsymError("the certificate does not name its system file; pass --system")
+    return path
+
+
+def weights(cert_path, system=None, output=None, log=G.log_stderr, **options) -> GenerateResult:
+    """Phase 2 on a phase-1 certificate file; checked, and written to `output` when given."""
+    t0 = time.time()
+    opts = _options(options)
+    cert = certificate.read(cert_path)
+    sysobj, bnn = G.load(system_of(cert, system))
+    if sysobj.sha256 != cert["barrier"]["system"]["sha256"]:
+        raise CertsymError(f"{cert_path}: the certificate speaks of other system or weights files "
+                           f"than {sysobj.source_path.name} (sha256 differs)")
+    cert = G.weights(cert, sysobj, bnn, opts, log)
+    out = None if output is None else Path(output)
+    return _result(cert, G.finish(cert, sysobj, out), t0, out)
+
+
+def check(cert_or_path, system=None) -> CheckResult:
+    """The independent checker on a certificate (dict) or file, optionally against its system
+    file (sha256, raw strings, weights)."""
+    if not isinstance(cert_or_path, dict):
+        cert_or_path = certificate.read(cert_or_path)
+    return CheckResult.of(checker.check_certificate(cert_or_path, None if system is None else str(system)))
+
+
+def write_json(cert: dict, path) -> Path:
+    """The certificate as JSON (exact strings only in the claim sections), atomically."""
+    certificate.write(cert, path)
+    return Path(path)
+
+
+def write_latex(cert: dict, path, cert_path: str = "CERT.json", fragment: bool = False) -> Path:
+    """The paper-appendix LaTeX of a certificate (fragment: a body to \\input)."""
+    certificate.atomic_write_text(path, latex.latex_appendix(cert, cert_path, fragment=fragment))
+    return Path(path)
+
+
+def write_plot(cert_or_system, path, system=None) -> Path:
+    """A PNG of a certificate (dict or file; its system file from meta or `system`) or of a
+    system file without a certificate (the mean network's trajectories)."""
+    if not isinstance(cert_or_system, dict) and str(cert_or_system).endswith(".toml"):
+        cert, loaded = None, G.load(cert_or_system)
+    else:
+        cert = cert_or_system if isinstance(cert_or_system, dict) else certificate.read(cert_or_system)
+        loaded = G.load(system_of(cert, system))
+    plot.plot_certificate(cert, *loaded, Path(path))
+    return Path(path)

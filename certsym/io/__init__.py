@@ -1,0 +1,2 @@
+"""Input and output: system files (system.py), the Bayesian network (controller.py), certificate
+files (certificate.py)."""

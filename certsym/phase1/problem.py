@@ -1,0 +1,124 @@
+"""Phase 1's problem: the dynamics models (polynomial plus rigorous Taylor remainder on the Lie
+bounding box), the scaled coordinates y = (x - c) / s in which every numerical step works (the
+Lie region is about [-1, 1]^n there), the constraint lists of Theta, the unsafe pieces and the
+Lie region in y, and the vertices (e, delta0, delta1) of the Lie claims."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+from certsym.io.system import System
+from certsym.poly import polynomial as P
+from certsym.poly.taylor import affine_in_control, taylor_model
+
+
+@dataclass
+class DynamicsModel:
+    """f_i(x, u) in F0 + R0 + (F1 + R1) u on `box`, in x coordinates (exact)."""
+    state: str
+    F0: object
+    R0: tuple[Fraction, Fraction]
+    F1: object
+    R1: tuple[Fraction, Fraction]
+    box: list[tuple[Fraction, Fraction]]
+
+
+@dataclass
+class Vertex:
+    e_sign: int                        # e = e_sign * gamma
+    delta0: tuple[Fraction, ...]       # x units
+    delta1: tuple[Fraction, ...]
+
+
+@dataclass
+class BarrierProblem:
+    system: System
+    p: object                          # flint poly in x
+    models: list[DynamicsModel]
+    center: list[Fraction]
+    scale: list[Fraction]
+    deg_B: int
+    # y-coordinate data (exact)
+    F0y: list = field(default_factory=list)
+    F1y: list = field(default_factory=list)
+    py: object = None
+    theta: tuple = ((), ())
+    pieces: list = field(default_factory=list)
+    lie: tuple = ((), ())
+    vertices: list[Vertex] = field(default_factory=list)
+    theta_center_y: list[float] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return self.system.n
+
+
+def build_models(system: System, degree: int) -> list[DynamicsModel]:
+    box = system.lie_bounding_box()
+    models = []
+    for name, f in zip(system.states, system.dynamics):
+        f0, f1 = affine_in_control(f, system.u)
+        parts = []
+        for part in (f0, f1):
+            terms, rem = taylor_model(part, system.xs, box, degree) if box is not None else \
+                (_poly_terms_or_fail(part, system), (Fraction(0), Fraction(0)))
+            parts.append((P.from_terms(terms, system.n), rem))
+        models.append(DynamicsModel(name, parts[0][0], parts[0][1], parts[1][0], parts[1][1],
+                                    box if box is not None else []))
+    return models
+
+
+def _poly_terms_or_fail(expr, system):
+    poly = P.from_sympy(expr, system.xs, f"{system.name}: dynamics term {expr}")
+    return P.to_terms(poly)
+
+
+def scaling(system: System) -> tuple[list[Fraction], list[Fraction]]:
+    box = system.lie_bounding_box() or system.domain.bounding_box()
+    center, scale = [], []
+    for lo, hi in box:
+        c = (lo + hi) / 2
+        s = (hi - lo) / 2
+        # simple numbers keep the exact certificate small
+        c = Fraction(round(c * 64), 64)
+        s = Fraction(max(1, round(s * 16)), 16) if s > 0 else Fraction(1)
+        center.append(c)
+        scale.append(s)
+    return center, scale
+
+
+def make_problem(system: System, p, deg_B: int, taylor_degree: int = 5) -> BarrierProblem:
+    models = build_models(system, taylor_degree)
+    center, scale = scaling(system)
+    prob = BarrierProblem(system, p, models, center, scale, deg_B)
+    sub = lambda poly: P.affine_substitution(poly, center, scale)
+    prob.F0y = [sub(m.F0) / P.fmpq_of(s) for m, s in zip(models, scale)]
+    prob.F1y = [sub(m.F1) / P.fmpq_of(s) for m, s in zip(models, scale)]
+    prob.py = sub(p)
+    xs = system.xs
+
+    def exact_list(exprs, where):
+        return [sub(P.from_sympy(g, xs, where)) for g in exprs]
+
+    th_i, th_e = system.initial.constraints(xs)
+    prob.theta = (exact_list(th_i, "initial set"), exact_list(th_e, "initial set"))
+    dom_i, dom_e = system.domain.constraints(xs)
+    dom_i, dom_e = exact_list(dom_i, "domain"), exact_list(dom_e, "domain")
+    prob.pieces = []
+    for ineqs, eqs in system.unsafe_pieces():
+        prob.pieces.append((exact_list(ineqs, "unsafe set") + dom_i,
+                            exact_list(eqs, "unsafe set") + dom_e))
+    lie_i, lie_e = system.lie_region()
+    prob.lie = (exact_list(lie_i, "Lie region"), exact_list(lie_e, "Lie region"))
+    choices0 = [sorted({m.R0[0], m.R0[1]}) for m in models]
+    choices1 = [sorted({m.R1[0], m.R1[1]}) for m in models]
+    for e_sign in (-1, 1):
+        for d0 in itertools.product(*choices0):
+            for d1 in itertools.product(*choices1):
+                prob.vertices.append(Vertex(e_sign, tuple(d0), tuple(d1)))
+    tb = system.initial.bounding_box()
+    tc = [(a + b) / 2 for a, b in tb]
+    prob.theta_center_y = [float((c - cc) / s) for c, cc, s in zip(tc, center, scale)]
+    return prob

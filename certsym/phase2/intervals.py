@@ -1,0 +1,116 @@
+"""The generator's interval kernel: float64 intervals as (lo, hi) numpy arrays, vectorized over
+boxes, with outward rounding (np.nextafter) after every operation; the natural interval extension
+of an exact polynomial (IntervalPoly, terms in the certificate's order). Used to search covers
+quickly; the checker re-derives every leaf in its own arithmetic (certsym/checker/arithmetic.py).
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+
+INF = np.inf
+
+
+def _ftz_is_off() -> bool:
+    return np.float64(2.0 ** -1060) * np.float64(2.0 ** -10) != 0
+
+
+if not _ftz_is_off():                                          # pragma: no cover
+    raise ImportError("floating point flushes subnormals to zero; outward rounding is unsound")
+
+
+def down(x):
+    return np.nextafter(x, -INF)
+
+
+def up(x):
+    return np.nextafter(x, INF)
+
+
+def float_down(q: Fraction) -> float:
+    f = float(q)
+    return f if Fraction(f) <= q else float(np.nextafter(f, -INF))
+
+
+def float_up(q: Fraction) -> float:
+    f = float(q)
+    return f if Fraction(f) >= q else float(np.nextafter(f, INF))
+
+
+def iadd(a, b):
+    return down(a[0] + b[0]), up(a[1] + b[1])
+
+
+def imul(a, b):
+    p = (a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1])
+    lo = np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3]))
+    hi = np.maximum(np.maximum(p[0], p[1]), np.maximum(p[2], p[3]))
+    return down(lo), up(hi)
+
+
+def ipow(a, k: int):
+    """Exact power range of an interval (even powers are >= 0), outward."""
+    if k == 0:
+        one = np.ones_like(a[0])
+        return one, one
+    lo, hi = a
+    alo, ahi = np.abs(lo), np.abs(hi)
+    mn = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(alo, ahi))
+    mx = np.maximum(alo, ahi)
+    plo, phi = mn, mx
+    for _ in range(k - 1):
+        plo, phi = down(plo * mn), up(phi * mx)
+    if k % 2 == 0:
+        return np.where(mn == 0, 0.0, plo), phi
+    # odd: monotone
+    neg_lo = lo < 0
+    lo_k = np.where(neg_lo, -_abs_pow_up(alo, k), _abs_pow_down(alo, k))
+    hi_k = np.where(hi < 0, -_abs_pow_down(ahi, k), _abs_pow_up(ahi, k))
+    return lo_k, hi_k
+
+
+def _abs_pow_up(a, k):
+    r = a
+    for _ in range(k - 1):
+        r = up(r * a)
+    return r
+
+
+def _abs_pow_down(a, k):
+    r = a
+    for _ in range(k - 1):
+        r = down(r * a)
+    return r
+
+
+def irelu(a):
+    return np.maximum(a[0], 0.0), np.maximum(a[1], 0.0)
+
+
+def midpoints(lo, hi):
+    """The float midpoint of every box (inside it)."""
+    return np.minimum(np.maximum(lo + (hi - lo) / 2, lo), hi)
+
+
+class IntervalPoly:
+    """Natural interval extension of sum_alpha c_alpha prod_i X_i^alpha_i, terms in the
+    certificate's order (sorted exponent vectors), coefficients enclosed outward."""
+
+    def __init__(self, poly):
+        terms = sorted((tuple(int(v) for v in e), c) for e, c in poly.to_dict().items())
+        self.exps = [e for e, _ in terms]
+        self.clo = [float_down(Fraction(int(c.p), int(c.q))) for _, c in terms]
+        self.chi = [float_up(Fraction(int(c.p), int(c.q))) for _, c in terms]
+
+    def __call__(self, lo: np.ndarray, hi: np.ndarray):
+        N = lo.shape[0]
+        acc = (np.zeros(N), np.zeros(N))
+        for e, cl, ch in zip(self.exps, self.clo, self.chi):
+            term = (np.full(N, cl), np.full(N, ch))
+            for i, k in enumerate(e):
+                if k:
+                    term = imul(term, ipow((lo[:, i], hi[:, i]), k))
+            acc = iadd(acc, term)
+        return acc

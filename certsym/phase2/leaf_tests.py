@@ -1,0 +1,139 @@
+"""Phase 2: safe weight sets by range inclusion over an adaptive cover of the state space.
+
+Why the controller matters only on the zero level set of B: a trajectory from Theta starts
+with B >= eps and B < 0 on X_u, so before it could enter X_u there is a first time t* with
+B(x(t*)) = 0, x(t*) in Psi minus X_u (inside the Lie region). If dB/dt > 0 there for the
+control the network actually applies, B cannot cross zero downward: contradiction. So it
+suffices that for every state x of the Lie region with B(x) = 0 and every weight w in W
+  state-wise (default): a(x) + b(x) * pi_w(x) > 0, a = grad B . f0, b = grad B . f1, or
+  tube (the paper):     |pi_w(x) - p(x)| <= gamma (then phase 1's claims apply).
+A k-d tree over the Lie bounding box discharges each leaf because B is nonzero on it, because
+it lies outside the Lie region, or because the condition holds on all of it; other leaves are
+split. Every bound is a natural interval extension evaluated in float64 with outward
+rounding (np.nextafter after every operation); docs/CERTIFICATE.md fixes the evaluation order
+so that the checker's mpmath intervals are contained in these.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+
+from certsym.errors import CertsymError
+from certsym.phase2.intervals import IntervalPoly, down, float_down, float_up, iadd, imul, midpoints, up
+from certsym.phase2.network_bounds import WeightBox, network_jacobian, network_range
+from certsym.poly import polynomial as P
+
+SAFETY = 1e-12        # a leaf counts only with this much room (the checker's rounding differs)
+
+
+class LeafTests:
+    """The discharge tests of docs/CERTIFICATE.md, vectorized over boxes."""
+
+    def __init__(self, barrier: dict, n: int, lie_ineqs, target: str):
+        B = P.decode(barrier["B"], n)
+        self.B = IntervalPoly(B)
+        self.dB = [IntervalPoly(B.derivative(i)) for i in range(n)]
+        self.ddB = [[IntervalPoly(B.derivative(i).derivative(k)) for k in range(n)] for i in range(n)]
+        models = barrier["dynamics_models"]
+        f0s = [P.decode(m["f0"], n) for m in models]
+        f1s = [P.decode(m["f1"], n) for m in models]
+        self.dF0 = [[IntervalPoly(f.derivative(k)) for k in range(n)] for f in f0s]
+        self.dF1 = [[IntervalPoly(f.derivative(k)) for k in range(n)] for f in f1s]
+        self.F0 = [IntervalPoly(P.decode(m["f0"], n)) for m in models]
+        self.F1 = [IntervalPoly(P.decode(m["f1"], n)) for m in models]
+        self.R0 = [(float_down(Fraction(m["f0_remainder"][0])), float_up(Fraction(m["f0_remainder"][1])))
+                   for m in models]
+        self.R1 = [(float_down(Fraction(m["f1_remainder"][0])), float_up(Fraction(m["f1_remainder"][1])))
+                   for m in models]
+        if target == "tube" and barrier.get("p") is None:
+            raise CertsymError("the tube target needs a barrier with p and gamma (level_set sos)")
+        self.p = IntervalPoly(P.decode(barrier["p"], n)) if barrier.get("p") is not None else None
+        self.gamma = float_down(Fraction(barrier["gamma"])) if barrier.get("gamma") else 0.0
+        self.lie = [IntervalPoly(g) for g in lie_ineqs]
+        self.target = target
+        self.n = n
+
+    def B_range(self, lo, hi):
+        """B over the boxes: the natural extension intersected with the mean-value form
+        B(c) + sum_k dB/dx_k(X) (X_k - c_k) at the midpoints c (docs/CERTIFICATE.md)."""
+        Blo, Bhi = self.B(lo, hi)
+        c = midpoints(lo, hi)
+        mv = self.B(c, c)
+        for k in range(self.n):
+            mv = iadd(mv, imul(self.dB[k](lo, hi), (down(lo[:, k] - c[:, k]), up(hi[:, k] - c[:, k]))))
+        return np.maximum(Blo, mv[0]), np.minimum(Bhi, mv[1])
+
+    def affine_parts(self, lo, hi):
+        """a = sum_i dB_i * (F0_i + R0_i), b = sum_i dB_i * (F1_i + R1_i) as intervals."""
+        N = lo.shape[0]
+        a = (np.zeros(N), np.zeros(N))
+        b = (np.zeros(N), np.zeros(N))
+        for i in range(self.n):
+            d = self.dB[i](lo, hi)
+            f0 = iadd(self.F0[i](lo, hi), (np.full(N, self.R0[i][0]), np.full(N, self.R0[i][1])))
+            f1 = iadd(self.F1[i](lo, hi), (np.full(N, self.R1[i][0]), np.full(N, self.R1[i][1])))
+            a = iadd(a, imul(d, f0))
+            b = iadd(b, imul(d, f1))
+        return a, b
+
+    def cond_mean_value(self, bnn, W, lo, hi, blo, bhi, ulo, uhi):
+        """Lower end of the mean-value form of g = a + b pi_w at the midpoints c, for every
+        fixed remainder value and weight: g(c) + sum_k G_k (X_k - c_k) with
+        G_k = da/dx_k + db/dx_k U + b J_k, da/dx_k = sum_i (d2B/dx_i dx_k (F0_i + R0_i) +
+        dB/dx_i dF0_i/dx_k), db/dx_k likewise with F1, R1 (docs/CERTIFICATE.md)."""
+        N = lo.shape[0]
+        c = midpoints(lo, hi)
+        ac, bc = self.affine_parts(c, c)
+        g = iadd(ac, imul(bc, network_range(bnn, W, c, c)))
+        J = network_jacobian(bnn, W, lo, hi)
+        D = [self.dB[i](lo, hi) for i in range(self.n)]
+        F0 = [iadd(self.F0[i](lo, hi), (np.full(N, self.R0[i][0]), np.full(N, self.R0[i][1])))
+              for i in range(self.n)]
+        F1 = [iadd(self.F1[i](lo, hi), (np.full(N, self.R1[i][0]), np.full(N, self.R1[i][1])))
+              for i in range(self.n)]
+        for k in range(self.n):
+            da = (np.zeros(N), np.zeros(N))
+            db = (np.zeros(N), np.zeros(N))
+            for i in range(self.n):
+                Hik = self.ddB[i][k](lo, hi)
+                da = iadd(da, iadd(imul(Hik, F0[i]), imul(D[i], self.dF0[i][k](lo, hi))))
+                db = iadd(db, iadd(imul(Hik, F1[i]), imul(D[i], self.dF1[i][k](lo, hi))))
+            G = iadd(iadd(da, imul(db, (ulo, uhi))), imul((blo, bhi), J[k]))
+            g = iadd(g, imul(G, (down(lo[:, k] - c[:, k]), up(hi[:, k] - c[:, k]))))
+        return g[0]
+
+    def classify(self, bnn, W: WeightBox, lo, hi) -> np.ndarray:
+        """Reason code per box: 0 open, 1 'B>0', 2 'B<0', 3 'cond'/'tube', 10+j 'out:j'."""
+        N = lo.shape[0]
+        code = np.zeros(N, np.int64)
+        Blo, Bhi = self.B_range(lo, hi)
+        code[Blo > SAFETY] = 1
+        code[(code == 0) & (Bhi < -SAFETY)] = 2
+        for j, g in enumerate(self.lie):
+            open_ = code == 0
+            if not open_.any():
+                break
+            _, ghi = g(lo[open_], hi[open_])
+            idx = np.flatnonzero(open_)[ghi < -SAFETY]
+            code[idx] = 10 + j
+        open_ = np.flatnonzero(code == 0)
+        if open_.size:
+            l, h = lo[open_], hi[open_]
+            U = network_range(bnn, W, l, h)
+            if self.target == "state-wise":
+                a, b = self.affine_parts(l, h)
+                val = iadd(a, imul(b, U))
+                ok = val[0] > SAFETY
+                rest = np.flatnonzero(~ok)
+                if rest.size:
+                    mv = self.cond_mean_value(bnn, W, l[rest], h[rest], b[0][rest], b[1][rest],
+                                              U[0][rest], U[1][rest])
+                    ok[rest[mv > SAFETY]] = True
+            else:
+                pl, ph = self.p(l, h)
+                dlo, dhi = down(U[0] - ph), up(U[1] - pl)
+                ok = (dlo >= -self.gamma + SAFETY) & (dhi <= self.gamma - SAFETY)
+            code[open_[ok]] = 3
+        return code

@@ -1,0 +1,113 @@
+"""The first weight box: the largest verified S = mu +- r sigma by bisection on r, and boxes
+shaped per weight from torch-autograd output sensitivities on B = 0 (kept when their mass is
+larger)."""
+
+from __future__ import annotations
+
+import time
+from fractions import Fraction
+
+import numpy as np
+from tqdm import tqdm
+
+from certsym.errors import NotCertified
+from certsym.phase2.cover import build_cover
+from certsym.phase2.mass import box_mass_lower
+from certsym.phase2.network_bounds import weight_box
+
+
+def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
+                max_boxes: int = 200_000, deadline: float | None = None, feedback=None):
+    """Largest r (bisection) for which the box mu +- r sigma verifies; returns (r, cover).
+    Past the deadline (time.time() value) the bisection stops with the best r so far.
+    `feedback` (a dict), if given, receives the open leaves of the smallest radius that
+    failed ("r_fail", "open_boxes"): counterexamples for a better barrier."""
+    best = None
+    t0 = time.time()
+    W = weight_box(bnn, Fraction(0))
+    cover = build_cover(tests, bnn, W, root, max_boxes)
+    if not cover.complete:
+        raise NotCertified("the condition fails even for the mean weights (r = 0) on part of "
+                           "the zero level set of B; B is not a barrier for this network")
+    best = (Fraction(0), cover)
+    lo, hi = 0.0, r_max
+    for _ in tqdm(range(steps), desc="weight-box radius", unit="step", leave=False, disable=None):
+        if deadline is not None and time.time() > deadline:
+            log("  time budget reached: keeping the best verified radius")
+            break
+        mid = (lo + hi) / 2
+        r = Fraction(round(mid * 1024), 1024)
+        cover = build_cover(tests, bnn, weight_box(bnn, r), root, max_boxes)
+        log(f"  r = {float(r):.4f}: {'verified' if cover.complete else 'open'} "
+            f"({cover.leaves} leaves, {time.time() - t0:.1f} s)")
+        if cover.complete:
+            best = (r, cover)
+            lo = mid
+        else:
+            hi = mid
+            if feedback is not None:
+                feedback.update(r_fail=r, open_boxes=cover.open_boxes)
+    return best
+
+
+def sensitivities(bnn, points: np.ndarray) -> np.ndarray:
+    """max over the points of |d pi / d w_k| * sigma_k at the mean (torch autograd): how far
+    one standard deviation of weight k moves the output where it matters (on B = 0)."""
+    import torch
+    X = torch.tensor(np.asarray(points, float)[:4000])
+    w0 = torch.tensor(bnn.mean_vector(), dtype=torch.float64)
+    J = torch.autograd.functional.jacobian(lambda w: bnn.torch_forward(X, w), w0)
+    return J.abs().max(dim=0).values.numpy() * bnn.std_vector()
+
+
+def shaped_radii(g: np.ndarray, K: float, r_min: float, r_cap: float = 8.0) -> np.ndarray:
+    """Per-weight radii: insensitive weights get wide intervals. Maximizing sum_k log
+    erf(r_k/sqrt 2) under a linearized budget sum_k g_k r_k gives e^{-r_k^2/2} ~ g_k / K."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.sqrt(np.maximum(2 * np.log(K / np.maximum(g, 1e-300)), 0.0))
+    return np.clip(np.where(g > 0, r, r_cap), r_min, r_cap)
+
+
+def shape_box(tests, bnn, root, r_S: Fraction, points, log, max_boxes, deadline, steps: int = 8):
+    """Shaped boxes by bisection on K, in two families; the one of largest mass as
+    (W, cover, mass, inner radius), or None. The inner radius is the largest uniform radius
+    inside the box (it contains mean +- r*std). Family 1 trades radius freely (radii from 0,
+    weights insensitive at the mean up to the cap); family 2 keeps S inside (radii >= r_S)
+    and counts a weight insensitive at the mean (a dead unit, which may come alive over a
+    wide box) as sensitive as the least sensitive tenth of the others."""
+    g = sensitivities(bnn, points)
+    pos = g[g > 0]
+    if pos.size == 0:
+        return None
+    best = None
+    for g_k, floor in ((g, 0.0), (np.maximum(g, np.quantile(pos, 0.1)), float(r_S))):
+        found = _shape_family(tests, bnn, root, g_k, floor, log, max_boxes, deadline, steps)
+        if found is not None and (best is None or found[2] > best[2]):
+            best = found
+    return best
+
+
+def _shape_family(tests, bnn, root, g, floor, log, max_boxes, deadline, steps):
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    lo_k, hi_k = np.log(g[g > 0].min()), np.log(g.max()) + 30
+    best = None
+    for _ in range(steps):
+        if deadline is not None and time.time() > deadline:
+            break
+        mid = (lo_k + hi_k) / 2
+        radii = shaped_radii(g, float(np.exp(mid)), floor)
+        rq = [Fraction(int(float(v) * 1024), 1024) for v in radii]
+        lo_v = [m - r * s for m, r, s in zip(mu, rq, sd)]
+        hi_v = [m + r * s for m, r, s in zip(mu, rq, sd)]
+        W = weight_box(bnn, lo_vec=lo_v, hi_vec=hi_v)
+        cover = build_cover(tests, bnn, W, root, max_boxes)
+        if cover.complete:
+            mass = box_mass_lower(lo_v, hi_v, mu, sd)
+            log(f"  shaped box K = e^{mid:.2f} (floor {floor:.3g}): verified, mass >= {float(mass):.4g}")
+            if best is None or mass > best[2]:
+                best = (W, cover, mass, min(rq))
+            lo_k = mid
+        else:
+            log(f"  shaped box K = e^{mid:.2f} (floor {floor:.3g}): open")
+            hi_k = mid
+    return best

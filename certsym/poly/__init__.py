@@ -1,0 +1,1 @@
+"""Exact polynomials (polynomial.py, python-flint) and rigorous Taylor models (taylor.py)."""

@@ -1,0 +1,3 @@
+"""The version of certsym, recorded in every certificate's meta.generator."""
+
+__version__ = "0.1.0"
