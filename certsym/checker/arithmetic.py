@@ -200,11 +200,11 @@ def iv_poly(poly, powers: Powers) -> list:
 
 
 def iv_eval(terms: list, pw: list) -> tuple:
-    """Natural interval extension: 0 + sum over terms of ((c * X_i1^k1) * X_i2^k2) * ..."""
-    acc = ZERO
+    """Natural interval extension: the terms ((c * X_i1^k1) * X_i2^k2) * ... summed in order."""
+    acc = None
     for c, slots in terms:
         t = c
         for s in slots:
             t = imul(t, pw[s], IV_PREC)
-        acc = iadd(acc, t, IV_PREC)
-    return acc
+        acc = t if acc is None else iadd(acc, t, IV_PREC)
+    return ZERO if acc is None else acc
