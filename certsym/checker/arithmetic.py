@@ -1,8 +1,10 @@
 """The checker's one trusted arithmetic (docs/CERTIFICATE.md, "Arithmetic"): exact rational
 polynomials (python-flint), the exact PSD test, and ONE outward-rounded interval type: a pair of
 raw mpmath mpf values combined only by mpmath.libmp.libmpi (lo rounded down, hi up); rationals
-enter with their ends rounded outward. The working precisions are set here and nowhere else."""
+enter with their ends rounded outward. Power series and the Gaussian mass use python-flint's
+arb balls instead (last section). The working precisions are set here and nowhere else."""
 
+import contextlib
 import functools
 import math
 from fractions import Fraction
@@ -18,6 +20,10 @@ from .values import Malformed
 IV_PREC = 53  # bits of every interval evaluation (covers, remainder claims)
 SIGN_PRECS = (53, 113, 333, 1000)  # precisions tried, in turn, to decide the sign of a constant
 MASS_PREC = 128  # arb working precision of the mass bound
+CONST_PREC = 256  # bits of the enclosures of irrational constants in the raw sets of a refutation
+ARB_PRECS = (53, 4096)  # the arb working precisions a refutation may ask for (bits)
+MAX_ORDER = 60  # largest Taylor order of a refutation step (its power series have MAX_ORDER + 1 terms)
+MAX_EXP = 100_000  # binary exponents of arb end points beyond this count as overflow
 
 iadd, isub, imul, ipow = libmpi.mpi_add, libmpi.mpi_sub, libmpi.mpi_mul, libmpi.mpi_pow_int
 ZERO = (libmp.fzero, libmp.fzero)
@@ -208,3 +214,48 @@ def iv_eval(terms: list, pw: list) -> tuple:
             t = imul(t, pw[s], IV_PREC)
         acc = t if acc is None else iadd(acc, t, IV_PREC)
     return ZERO if acc is None else acc
+
+
+# ------------------------------------------------------------------ arb balls
+# python-flint's arb: every ball contains the exact value of the operation for all points of its
+# arguments; end points are read back as exact dyadic rationals. Used for the Gaussian mass
+# (network.py) and for the Taylor steps of refutations (enclosure.py).
+
+@contextlib.contextmanager
+def arb_precision(bits: int):
+    """arb works at `bits` inside the block, and power series may have MAX_ORDER + 1 terms:
+    python-flint's default cap of 10 terms would truncate longer series (enclosure.taylor
+    refuses a truncated one)."""
+    old = flint.ctx.prec, flint.ctx.cap
+    flint.ctx.prec, flint.ctx.cap = bits, MAX_ORDER + 1
+    try:
+        yield
+    finally:
+        flint.ctx.prec, flint.ctx.cap = old
+
+
+def arb_q(q: Fraction):
+    """The rational q as an arb (rounded to the working precision, radius included)."""
+    return flint.arb(flint.fmpq(q.numerator, q.denominator))
+
+
+def arb_ball(lo: Fraction, hi: Fraction):
+    """An arb ball containing [lo, hi]."""
+    return arb_q(lo) if lo == hi else arb_q(lo).union(arb_q(hi))
+
+
+def arb_exact(x) -> Fraction:
+    """The exact value of a finite point arb (a dyadic rational)."""
+    man, exp = x.man_exp()
+    return Fraction(int(man)) * Fraction(2) ** int(exp)
+
+
+def arb_ends(a) -> tuple[Fraction, Fraction]:
+    """The exact end points of an arb ball; ArithmeticError if it is not finite or an end point's
+    binary exponent exceeds MAX_EXP."""
+    if not a.is_finite():
+        raise ArithmeticError("not finite")
+    lo, hi = a.lower(), a.upper()
+    if max(abs(int(x.man_exp()[1])) for x in (lo, hi)) > MAX_EXP:
+        raise ArithmeticError("exponent out of range")
+    return arb_exact(lo), arb_exact(hi)

@@ -10,7 +10,8 @@ from fractions import Fraction
 
 import flint
 
-from .arithmetic import IV_PREC, MASS_PREC, ZERO, drelu, iadd, imul, rat_interval, relu, span_interval
+from .arithmetic import (IV_PREC, MASS_PREC, ZERO, arb_exact, arb_precision, arb_q, drelu, iadd, imul, rat_interval,
+                         relu, span_interval)
 from .values import Malformed, dct, lst, rat
 
 PARAMS = ("W_0", "b_0", "W_1", "b_1")
@@ -60,6 +61,13 @@ def parse_network(v, n: int) -> Network:
                    [parts["mean"][p][k] for p, k in bayes], [parts["std"][p][k] for p, k in bayes])
 
 
+def check_bayes_index(N: Network, index, what: str) -> None:
+    """The Bayesian index lists the entries with std > 0, as [name, flat index], in order."""
+    if index != [[p, k] for p, k in N.bayes] or any(type(e[1]) is not int for e in index):
+        raise Malformed(f"{what}: must list the {len(N.bayes)} entries with std > 0 "
+                        "(W_0 row-major, b_0, W_1, b_1), in order")
+
+
 def parse_boxes(N: Network, boxes, reasons: list) -> list:
     """weights.boxes -> [(lo, hi)]: lo <= hi, exactly mean -+ r*std with a radius, containing
     mean -+ r*std with an inner radius, pairwise disjoint interiors."""
@@ -95,25 +103,15 @@ def parse_boxes(N: Network, boxes, reasons: list) -> list:
 def mass_lower(N: Network, boxes: list) -> Fraction:
     """Lower endpoint of sum_boxes prod_k (erf(z_hi) - erf(z_lo)) / 2 in arb, each
     (bound - mu_k) / sigma_k an exact fmpq."""
-    old = flint.ctx.prec
-    flint.ctx.prec = MASS_PREC
-    try:
+    with arb_precision(MASS_PREC):
         sqrt2 = flint.arb(2).sqrt()
-
-        def z(q, m, s):  # (q - m) / (s sqrt 2), the quotient (q - m) / s exact
-            t = (q - m) / s
-            return flint.arb(flint.fmpq(t.numerator, t.denominator)) / sqrt2
-
         total = flint.arb(0)
         for lo, hi in boxes:
             prod = flint.arb(1)
-            for a, b, m, s in zip(lo, hi, N.mu, N.sd):
-                prod *= (z(b, m, s).erf() - z(a, m, s).erf()) / 2
+            for a, b, m, s in zip(lo, hi, N.mu, N.sd):  # z = (q - m) / (s sqrt 2), (q - m) / s exact
+                prod *= ((arb_q((b - m) / s) / sqrt2).erf() - (arb_q((a - m) / s) / sqrt2).erf()) / 2
             total += prod
-        man, exp = total.lower().man_exp()
-        return Fraction(int(man)) * Fraction(2) ** int(exp)
-    finally:
-        flint.ctx.prec = old
+        return arb_exact(total.lower())
 
 
 def decimal_down(q: Fraction, sig: int = 20) -> str:

@@ -7,15 +7,16 @@
   network.py     a well formed network and Bayesian index, disjoint boxes with their radii,
                  the claimed mass <= the mass of W recomputed in arb;
   cover.py       each box's cover: a tree over the Lie bounding box, every leaf discharged.
-Usage: python -m certsym.checker FILE [--system TOML] [--json]   (exit 0 ACCEPT, 1 REJECT)"""
+A file whose "format" is certsym-refutation is a refutation instead (refutation.py: REFUTED).
+Usage: python -m certsym.checker FILE [--system TOML] [--json]   (exit 0 ACCEPT or REFUTED, 1 REJECT)"""
 
 import argparse
 import json
 
-from . import problem
+from . import problem, refutation
 from .cover import LeafTests, check_cover
 from .models import BOX_BUDGET, check_models
-from .network import decimal_down, mass_lower, parse_boxes, parse_network
+from .network import check_bayes_index, decimal_down, mass_lower, parse_boxes, parse_network
 from .provenance import check_npz, check_system_file
 from .sets import contains_reasons, parse_region
 from .sos_claims import check_claims
@@ -35,10 +36,7 @@ def check_weights(cert, P: problem.Problem, reasons: list, info: dict, npz_path:
     if target not in ("state-wise", "tube"):
         raise Malformed(f"weights.target: expected 'state-wise' or 'tube', got {target!r:.80}")
     N = parse_network(w["network"], P.S.n)
-    index = w["bayes_index"]
-    if index != [[p, k] for p, k in N.bayes] or any(type(e[1]) is not int for e in index):
-        raise Malformed(f"weights.bayes_index: must list the {len(N.bayes)} entries with std > 0 "
-                        "(W_0 row-major, b_0, W_1, b_1), in order")
+    check_bayes_index(N, w["bayes_index"], "weights.bayes_index")
     if npz_path is not None:
         check_npz(N, npz_path, reasons)
     parsed = parse_boxes(N, boxes, reasons)
@@ -112,24 +110,36 @@ def check_certificate(cert: dict, system_path: str | None = None, budget: int = 
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m certsym.checker", description="Check a certsym certificate.")
+    """The command line of both file formats: a certificate (ACCEPT) or, by its "format" field,
+    a refutation (REFUTED, refutation.py)."""
+    ap = argparse.ArgumentParser(prog="python -m certsym.checker",
+                                 description="Check a certsym certificate or refutation file.")
     ap.add_argument("file")
-    ap.add_argument("--system", metavar="TOML", help="the system file the certificate must be about")
+    ap.add_argument("--system", metavar="TOML", help="the system file the file must be about")
     ap.add_argument("--json", action="store_true", help="print the verdict as JSON")
     args = ap.parse_args(argv)
     try:
         with open(args.file, encoding="utf-8") as fh:
-            cert = json.load(fh)
+            doc = json.load(fh)
     except (OSError, ValueError, RecursionError) as exc:
-        cert = Malformed(f"cannot read {args.file}: {exc}")
-    result = check_certificate(cert, args.system)
+        doc = Malformed(f"cannot read {args.file}: {exc}")
+    if refutation.is_refutation(doc):
+        result = refutation.check_refutation(doc, args.system)
+        good, line = "REFUTED", refutation.summary(result)
+    else:
+        result = check_certificate(doc, args.system)
+        good, line = "ACCEPT", _accept_line(result)
     if args.json:
         print(json.dumps(result, indent=2))
-    elif result["verdict"] == "ACCEPT":
-        extra = "" if result["mass_lower_bound"] is None else f" mass>={result['mass_lower_bound']}"
-        extra += "" if result["box_radius"] is None else f" r={result['box_radius']}"
-        tube = f"gamma={result['gamma']}" if result["gamma"] is not None else "level-set=cover"
-        print(f"ACCEPT {result['system']} {tube}{extra}")
+    elif result["verdict"] == good:
+        print(line)
     else:
         print("\n".join([f"REJECT {result['system']}"] + [f"  {r}" for r in result["reasons"]]))
-    return 0 if result["verdict"] == "ACCEPT" else 1
+    return 0 if result["verdict"] == good else 1
+
+
+def _accept_line(result: dict) -> str:
+    extra = "" if result["mass_lower_bound"] is None else f" mass>={result['mass_lower_bound']}"
+    extra += "" if result["box_radius"] is None else f" r={result['box_radius']}"
+    tube = f"gamma={result['gamma']}" if result["gamma"] is not None else "level-set=cover"
+    return f"ACCEPT {result['system']} {tube}{extra}"
