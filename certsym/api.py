@@ -5,6 +5,8 @@
     print(result.verdict.verdict, result.route, result.box_radius, float(result.mass))
     check = certsym.check("/tmp/dubins.json", system="examples/benchmarks/dubins_car.toml")
     assert check.accepted
+    refuted = certsym.refute("examples/benchmarks/collision_avoidance.toml")   # the mean weights
+    print(refuted.verdict["verdict"], refuted.x0, refuted.hit_time)
 
 Options are those of the command line (generate.Options: route, deg_p, deg_b, fit, ...,
 weight_set, union_time, ...). Errors are certsym.errors.CertsymError (bad input) and its
@@ -27,7 +29,7 @@ from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.io.controller import BNN
 from certsym.io.system import System
-from certsym.tools import latex, plot
+from certsym.tools import latex, plot, refute as R
 from certsym.tools.simulate import find_unsafe_trajectory
 
 
@@ -69,6 +71,21 @@ class GenerateResult:
     box_radius: Fraction | None       # radius or inner radius of the first box (exact)
     mass: Fraction | None             # the proven mass lower bound of W
     timings: dict = field(default_factory=dict)   # seconds: phase1, phase2, union, total
+    path: Path | None = None          # where it was written, if anywhere
+
+
+@dataclass(frozen=True)
+class RefuteResult:
+    """A checked refutation of "W(R) is safe" (docs/CERTIFICATE.md, "Refutations")."""
+    refutation: dict                  # the refutation file's content
+    verdict: dict                     # the trusted checker's verdict ("REFUTED", system, time, ...)
+    radius: Fraction                  # R of W(R) = mu +- R sigma (0: the mean weights)
+    weights: str                      # which constant w: "the mean weights", "the vertex of W ..."
+    x0: list                          # the start in Theta, exact
+    hit_time: Fraction                # t_N: the closed loop is in X_u by then, inside Psi until
+    steps: int
+    crossing_steps: int               # first-order steps across ReLU switching surfaces
+    timings: dict = field(default_factory=dict)   # seconds: generate (search and enclosure), check
     path: Path | None = None          # where it was written, if anywhere
 
 
@@ -162,6 +179,22 @@ def check(cert_or_path, system=None) -> CheckResult:
     if not isinstance(cert_or_path, dict):
         cert_or_path = certificate.read(cert_or_path)
     return CheckResult.of(checker.check_certificate(cert_or_path, None if system is None else str(system)))
+
+
+def refute(system_path, radius="mean", output=None, log=G.log_stderr, seed: int = 0,
+           **options) -> RefuteResult:
+    """A checked counterexample to "W(radius) is safe": constant weights in W(radius) (a
+    number, "paper" for the system file's r_S, or "mean") and a start in Theta whose closed
+    loop provably reaches X_u inside Psi; written to `output` when given. Options: samples,
+    t_final, order, prec, max_candidates (tools/refute.py). NotCertified when none is found."""
+    system, bnn = G.load(system_path)
+    out = None if output is None else Path(output)
+    ref, verdict = R.refute(system, bnn, R.parse_radius(system, radius), out, np.random.default_rng(seed),
+                            log=log, system_file=str(Path(system_path)), **options)
+    m = ref["meta"]
+    return RefuteResult(ref, verdict, Fraction(ref["radius"]), m["weights"], [Fraction(v) for v in ref["x0"]],
+                        sum((Fraction(s["h"]) for s in ref["steps"]), Fraction(0)), m["steps"],
+                        m["crossing_steps"], {"generate": m["time_generate_s"], "check": m["time_check_s"]}, out)
 
 
 def write_json(cert: dict, path) -> Path:

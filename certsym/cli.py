@@ -6,6 +6,7 @@ tool (tools/).
   certsym generate SYSTEM.toml [--route best|network|sos] [-o FILE]         both phases
   certsym check [--json] FILE [--system SYSTEM.toml]                        the independent checker
   certsym falsify SYSTEM.toml [--radius R|paper [--search]]                 simulation and attacks
+  certsym refute SYSTEM.toml [--radius R|paper|mean] [-o FILE]              checked counterexample
   certsym latex CERT [-o FILE] [--fragment]                                 paper-appendix LaTeX
   certsym plot CERT|SYSTEM.toml [-o FILE.png]                               level set, trajectories
   certsym bench [NAMES...] [--phase1] [--intervals] [--jobs N]              the benchmarks, tables
@@ -85,8 +86,26 @@ def cmd_generate(args) -> int:
 
 
 def cmd_check(args) -> int:
+    """Certificates and refutation files alike (the checker dispatches on "format")."""
     argv = [args.file] + (["--system", args.system] if args.system else []) + (["--json"] if args.json else [])
     return checker.main(argv)
+
+
+def cmd_refute(args) -> int:
+    system = api.load_system(args.system).system
+    out = Path(args.output) if args.output else Path("certificates") / "refutations" / f"{system.name}.json"
+    _log(f"certsym refute {system.name}: W(R) = mu +- R sigma, R = {args.radius}")
+    try:
+        r = api.refute(args.system, radius=args.radius, output=out, log=_log, seed=args.seed,
+                       samples=args.samples, t_final=args.time, order=args.order, prec=args.prec)
+    except NotCertified as exc:
+        print(f"certsym: not refuted: {exc}", file=sys.stderr)
+        return 3
+    print(f"{system.name}: REFUTED W(R = {r.refutation['radius']}) with {r.weights}: from x0 = "
+          f"[{', '.join(f'{float(v):.6g}' for v in r.x0)}] the closed loop reaches X_u by t = "
+          f"{float(r.hit_time):.10g} ({r.steps} steps, {r.crossing_steps} first-order), checked REFUTED "
+          f"in {r.timings['check']} s -> {out}")
+    return 0
 
 
 def _falsify_radius(system, text: str) -> float:
@@ -261,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="network: B searched against the network; sos: the paper's B for "
                         "p +- gamma; best (default): both, keep the larger mass")
     g.set_defaults(func=cmd_generate)
-    c = sub.add_parser("check", help="re-check a certificate with the independent checker")
+    c = sub.add_parser("check", help="re-check a certificate (or a refutation) with the independent checker")
     c.add_argument("file")
     c.add_argument("--system", default=None, help="also confirm it speaks of this system file")
     c.add_argument("--json", action="store_true")
@@ -286,6 +305,19 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--intervals", action="store_true",
                     help="only measure interval box checks per second (numpy vs mpmath)")
     bn.set_defaults(func=cmd_bench)
+    rf = sub.add_parser("refute", help="a checked counterexample: constant weights in W(R) whose "
+                        "closed loop from Theta reaches X_u (validated enclosure)")
+    rf.add_argument("system")
+    rf.add_argument("--radius", default="mean", metavar="R",
+                    help="W(R) = mu +- R sigma: a number, 'paper' (the [paper] r_S) or 'mean' "
+                         "(R = 0, the mean weights; default)")
+    rf.add_argument("-o", "--output", default=None, help="default: certificates/refutations/NAME.json")
+    rf.add_argument("--samples", type=int, default=100, help="sampled starts in Theta (plus corners)")
+    rf.add_argument("--time", type=float, default=10.0, help="simulated horizon of the search")
+    rf.add_argument("--order", type=int, default=16, help="Taylor order of the smooth steps")
+    rf.add_argument("--prec", type=int, default=128, help="arb precision in bits")
+    rf.add_argument("--seed", type=int, default=0)
+    rf.set_defaults(func=cmd_refute)
     f = sub.add_parser("falsify", help="simulate the mean network (or, with --radius, an "
                        "attacker steering the weights inside W(r)) from Theta, look for X_u")
     f.add_argument("system")

@@ -1,5 +1,6 @@
 """The public Python API (api.py, re-exported by `import certsym`), and the README's example."""
 
+import json
 import re
 from fractions import Fraction
 from pathlib import Path
@@ -54,6 +55,20 @@ def test_not_certified_names_the_reason():
     with pytest.raises(NotCertified, match="simulation"):
         certsym.generate(BENCH / "collision_avoidance.toml", log=lambda *a, **k: None, route="sos",
                          deg_b=2, deg_b_max=2, search_time=None, weight_set="box")
+
+
+def test_refute_the_mean_network(tmp_path):
+    """refute(): a checked counterexample (collision_avoidance's mean network, a few seconds),
+    written, and REFUTED again by the checker against the system file."""
+    from certsym.checker import check_refutation
+    quiet = lambda *a, **k: None  # noqa: E731
+    r = certsym.refute(BENCH / "collision_avoidance.toml", output=tmp_path / "ref.json", log=quiet)
+    assert isinstance(r, certsym.RefuteResult) and r.verdict["verdict"] == "REFUTED" and r.path == tmp_path / "ref.json"
+    assert r.radius == 0 and r.weights == "the mean weights" and r.hit_time == 5 and r.x0[2] == 5
+    assert r.steps == len(r.refutation["steps"]) and r.refutation == json.loads(r.path.read_text())
+    assert check_refutation(r.refutation, str(BENCH / "collision_avoidance.toml"))["verdict"] == "REFUTED"
+    with pytest.raises(CertsymError, match="--radius"):
+        certsym.refute(BENCH / "collision_avoidance.toml", radius="-1", log=quiet)
 
 
 def test_the_readme_example_runs(tmp_path, monkeypatch):

@@ -105,6 +105,16 @@ def _g(v, digits=3):
     return "-" if v is None else f"{v:.{digits}g}"
 
 
+def refutation_link(name: str):
+    """(R, project-relative path) of the committed refutation certificates/refutations/NAME.json
+    (a checked counterexample to "W(R) is safe", `certsym refute`), or None."""
+    path = ROOT / "certificates" / "refutations" / f"{name}.json"
+    try:
+        return json.loads(path.read_text()).get("radius"), f"certificates/refutations/{name}.json"
+    except (OSError, ValueError):
+        return None
+
+
 def markdown(rows: list[dict]) -> str:
     head = ("| benchmark | route | deg B | gamma | S = mu +- r sigma: r / mass | first box "
             "(S or shaped) | W: boxes / mass (proven) | paper r_S | paper P_S | paper P_SWB | "
@@ -114,10 +124,16 @@ def markdown(rows: list[dict]) -> str:
     for r in rows:
         p = r.get("paper", {})
         lech = f"{p['lechner_r']} / {p['lechner_P']}" if "lechner_r" in p else "-"
+        ref = refutation_link(r["name"])
+        r_S = p.get("r_S", "-")
+        if ref is not None and ref[0] != "0":
+            r_S = f"{r_S} ([refuted]({ref[1]}))"
         if r.get("status") != "ACCEPT":
             reason = r.get("reason", "?").replace("certsym: ", "").replace("not certified: ", "")
+            if ref is not None and ref[0] == "0":
+                reason = f"**refuted**: the mean network reaches X_u ([checked refutation]({ref[1]})); {reason}"
             lines.append(f"| {r['title']} | not certified: {reason} | | | | | | "
-                         f"{p.get('r_S', '-')} | {p.get('P_S', '-')} | {p.get('P_SWB', '-')} | "
+                         f"{r_S} | {p.get('P_S', '-')} | {p.get('P_SWB', '-')} | "
                          f"{lech} | | | | |")
             continue
         first = r.get("mass_core")
@@ -125,7 +141,7 @@ def markdown(rows: list[dict]) -> str:
         lines.append(
             f"| {r['title']} | {r['route']} | {r['deg_B']} | {_f(r['gamma'])} | "
             f"{_g(r.get('uniform_r'))} / {_mass(r.get('uniform_mass'))} | {first} | "
-            f"{r.get('boxes') or 1} / {_mass(r['mass'])} | {p.get('r_S', '-')} | {p.get('P_S', '-')} | "
+            f"{r.get('boxes') or 1} / {_mass(r['mass'])} | {r_S} | {p.get('P_S', '-')} | "
             f"{p.get('P_SWB', '-')} | {lech} | {r.get('leaves', '-')} | "
             f"{r.get('time_phase1_s', '-')} | {r.get('time_phase2_s', '-')} | "
             f"{r.get('time_check_s', '-')} |")

@@ -58,40 +58,62 @@ def simulate(system: System, control, x0: np.ndarray, t_final: float, n_points: 
     return sol.t, sol.y.T
 
 
-def _refined(X: np.ndarray, system: System) -> np.ndarray:
-    """The samples plus, where an equality of an unsafe piece changes sign between two
-    samples, the linearly interpolated crossing point (equalities are thin sets)."""
-    extra = []
+def refined(t: np.ndarray, X: np.ndarray, system: System) -> tuple[np.ndarray, np.ndarray]:
+    """(times, states): the samples plus, where an equality of an unsafe piece changes sign
+    between two samples, the linearly interpolated crossing point (equalities are thin sets),
+    in time order."""
+    extra_t, extra_x = [], []
     for region in system.unsafe:
         for _, eqs in region.pieces(system.xs):
             for h in eqs:
                 hv = np.broadcast_to(np.asarray(sp.lambdify([system.xs], h, "numpy")(list(X.T)),
                                                 float), (len(X),))
-                idx = np.nonzero(np.sign(hv[:-1]) * np.sign(hv[1:]) < 0)[0]
-                for i in idx:
+                for i in np.nonzero(np.sign(hv[:-1]) * np.sign(hv[1:]) < 0)[0]:
                     w = hv[i] / (hv[i] - hv[i + 1])
-                    extra.append(X[i] + w * (X[i + 1] - X[i]))
-    return np.vstack([X] + [np.array(extra)]) if extra else X
+                    extra_t.append(t[i] + w * (t[i + 1] - t[i]))
+                    extra_x.append(X[i] + w * (X[i + 1] - X[i]))
+    if not extra_x:
+        return t, X
+    t, X = np.concatenate([t, extra_t]), np.vstack([X, np.array(extra_x)])
+    order = np.argsort(t, kind="stable")
+    return t[order], X[order]
 
 
 def find_unsafe_trajectory(system: System, control, rng, k: int = 200, t_final: float = 10.0):
     """First sampled start in Theta whose trajectory meets X_u (float evidence) or None."""
     unsafe = [region_membership(r, system.xs, tol=1e-6) for r in system.unsafe]
     for x0 in sample_region(system.initial, rng, k):
-        hit = _first_hit(system, control, x0, t_final, unsafe)
+        hit = first_hit(system, control, x0, t_final, unsafe)
         if hit is not None:
-            return x0, hit
+            return x0, hit[0]
     return None
 
 
-def _first_hit(system: System, control, x0, t_final: float, unsafe: list):
-    """The first state of the simulated trajectory (refined) that meets X_u, or None."""
-    X = _refined(simulate(system, control, x0, t_final)[1], system)
+def first_hit(system: System, control, x0, t_final: float, unsafe: list):
+    """(state, time) of the first state of the simulated trajectory (refined) that meets X_u
+    (unsafe: one region_membership per region), or None."""
+    t, X = refined(*simulate(system, control, x0, t_final), system)
+    hit = np.zeros(len(X), bool)
     for member in unsafe:
-        hit = member(X)
-        if hit.any():
-            return X[int(np.argmax(hit))]
-    return None
+        hit |= member(X)
+    if not hit.any():
+        return None
+    i = int(np.argmax(hit))
+    return X[i], float(t[i])
+
+
+def vertex_candidates(bnn, radius, points, rng, n_random: int = 20) -> list:
+    """(label, parameter arrays) of vertices of W(radius) = mu +- radius sigma: those at which
+    the output is smallest and largest at each of `points` (extremal_weights), then n_random
+    random vertices."""
+    W = weight_box(bnn, Fraction(radius))
+    cands = [(f"the vertex of W {'minimizing' if e == 'lo' else 'maximizing'} u at {np.round(p, 4).tolist()}",
+              extremal_weights(bnn, W, p, e)) for p in points for e in ("lo", "hi")]
+    mu, sd = bnn.mean_vector(), bnn.std_vector()
+    for i in range(n_random):
+        w = mu + float(radius) * sd * rng.choice([-1.0, 1.0], size=len(mu))
+        cands.append((f"random vertex {i} of W", bnn.params_from_vector(w)))
+    return cands
 
 
 # ------------------------------------------------------------------ adversarial weights
@@ -460,20 +482,13 @@ def extremal_weights(bnn, W, x: np.ndarray, end: str) -> dict[str, np.ndarray]:
 def find_constant_weight_violation(system: System, bnn, radius, x0, points, rng,
                                    n_random: int = 20, t_final: float = 10.0):
     """Do constant weights in W(radius) already reach X_u from x0? Tries the vertices that
-    make the output extreme (lo and hi) at each of `points`, then `n_random` random vertices;
-    fixed-weight closed loops simulated with :func:`simulate`, hits with tol 0. Returns
-    (description of the weights, hit point) or None (float simulation, testing only)."""
-    W = weight_box(bnn, Fraction(float(radius)))
+    make the output extreme (lo and hi) at each of `points`, then `n_random` random vertices
+    (vertex_candidates); fixed-weight closed loops simulated with :func:`simulate`, hits with
+    tol 0. Returns (description of the weights, hit point) or None (float simulation, testing
+    only)."""
     unsafe = [region_membership(r, system.xs, tol=0) for r in system.unsafe]
-    cands = [(f"the vertex of W minimizing u at {np.round(p, 4).tolist()}" if e == "lo" else
-              f"the vertex of W maximizing u at {np.round(p, 4).tolist()}",
-              extremal_weights(bnn, W, p, e)) for p in points for e in ("lo", "hi")]
-    mu, sd = bnn.mean_vector(), bnn.std_vector()
-    for i in range(n_random):
-        w = mu + float(radius) * sd * rng.choice([-1.0, 1.0], size=len(mu))
-        cands.append((f"random vertex {i} of W", bnn.params_from_vector(w)))
-    for label, prm in cands:
-        hit = _first_hit(system, lambda t, x, prm=prm: bnn.forward(x[None], prm)[0], x0, t_final, unsafe)
+    for label, prm in vertex_candidates(bnn, radius, points, rng, n_random):
+        hit = first_hit(system, lambda t, x, prm=prm: bnn.forward(x[None], prm)[0], x0, t_final, unsafe)
         if hit is not None:
-            return label, hit
+            return label, hit[0]
     return None
