@@ -198,7 +198,8 @@ def test_the_checker_runs_without_the_generators_libraries():
 
 SCHEMA = json.loads((PKG / "schema" / "certificate.schema.json").read_text())
 VALIDATOR = jsonschema.Draft202012Validator(SCHEMA)
-CERTS = sorted((ROOT / "certificates").rglob("*.json"))
+CERTS = sorted(p for p in (ROOT / "certificates").rglob("*.json")
+               if "refutations" not in p.parts)   # refutation files: docs/CERTIFICATE.md, "Refutations"
 
 
 def test_the_schema_is_a_valid_schema_naming_its_version():
