@@ -45,6 +45,7 @@ class CheckResult:
     verdict: str                      # "ACCEPT" or "REJECT"
     reasons: list
     system: str
+    system_verified: bool             # checked against a system file (else: the system is the certificate's)
     gamma: str | None                 # None on the network route (level_set cover)
     mass: Fraction | None             # the claimed mass lower bound, on ACCEPT
     box_radius: Fraction | None       # radius (or inner radius) of the first weight box
@@ -57,7 +58,7 @@ class CheckResult:
     @classmethod
     def of(cls, r: dict) -> "CheckResult":
         frac = lambda v: None if v is None else Fraction(v)  # noqa: E731
-        return cls(r["verdict"], list(r["reasons"]), r["system"], r["gamma"],
+        return cls(r["verdict"], list(r["reasons"]), r["system"], r["system_verified"], r["gamma"],
                    frac(r["mass_lower_bound"]), frac(r["box_radius"]), r["mass_recomputed"])
 
 

@@ -17,7 +17,6 @@ Exit codes: 0 success / ACCEPT, 1 REJECT, 2 bad input, 3 not certified.
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 import time
 from fractions import Fraction
@@ -33,7 +32,11 @@ from certsym.lazy import lazy_module
 api = lazy_module("certsym.api")                  # the generator: loaded by the commands using it
 bench = lazy_module("certsym.tools.bench")
 simulate = lazy_module("certsym.tools.simulate")
-_log = functools.partial(print, file=sys.stderr, flush=True)
+
+
+def _log(*args) -> None:
+    print(*args, file=sys.stderr, flush=True)
+
 
 BARRIER_OPTIONS = ("deg_p", "deg_b", "fit", "taylor_degree", "seed", "deg_b_max", "search_time")
 WEIGHTS_OPTIONS = ("target", "max_boxes", "weight_set", "union_time", "delta", "samples", "seed")

@@ -14,7 +14,6 @@ command line's defaults and may be None (no limit).
 
 from __future__ import annotations
 
-import functools
 import sys
 from dataclasses import dataclass, replace
 from fractions import Fraction
@@ -60,7 +59,9 @@ class Options:
         return replace(self, **changes)
 
 
-log_stderr = functools.partial(print, file=sys.stderr, flush=True)
+def log_stderr(*args) -> None:
+    """A line on stderr (looked up when called: the stream may be replaced, e.g. by pytest)."""
+    print(*args, file=sys.stderr, flush=True)
 
 
 def load(system_path) -> tuple[System, BNN]:

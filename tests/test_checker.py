@@ -189,8 +189,8 @@ def claim(cert, kind, **match):
 
 def test_valid_certificates_accept():
     r = accepts(toy_cert())
-    assert r == {"verdict": "ACCEPT", "system": "toy", "gamma": "1/2", "reasons": [],
-                 "mass_lower_bound": None, "box_radius": None, "mass_recomputed": None}
+    assert r == {"verdict": "ACCEPT", "system": "toy", "system_verified": False, "gamma": "1/2", "reasons": [],
+                 "mass_lower_bound": None, "box_radius": None, "box_kind": None, "mass_recomputed": None}
     accepts(plane_cert())
     accepts(toy_cert(sin=True))
 
@@ -266,7 +266,9 @@ def test_deleted_lie_vertex_rejects():
     rejects(c, "missing claim: unsafe 2")
     c = toy_cert()
     c["barrier"]["claims"].append(copy.deepcopy(claim(c, "initial")))
-    rejects(c, "duplicate of claims[0]")
+    rejects(c, "9 claims, but the certificate needs 8")    # more claims than required: none is read
+    c["barrier"]["claims"].remove(claim(c, "unsafe", piece=2))
+    rejects(c, "duplicate of claims[0]", "missing claim: unsafe 2")
 
 
 def test_multiplier_index_and_wrong_constraint_reject():
@@ -407,7 +409,7 @@ def test_irrational_bounds_are_compared_rigorously():
     ("x**x + u", "exponents must be numbers"),
     ("1/u", "unsupported value zoo"),
     ("x +", "cannot parse"),
-    ("2**2**2**2**2**2 + u", "unsupported syntax"),
+    ("2**2**2**2**2**2 + u", "exponent 2**2**2**2**2 too large"),
     ("x**100000 + u", "exponent 100000 too large"),
     ("sin(x, x) + u", "unsupported syntax"),
     ("x > 1", "unsupported syntax"),
@@ -476,7 +478,8 @@ def test_malformed_certificates_never_crash():
             node = node[k]
         node[path[-1]] = junk[n % len(junk)]
         r = verdict(c)
-        assert set(r) == {"verdict", "system", "gamma", "reasons", "mass_lower_bound", "box_radius", "mass_recomputed"}
+        assert set(r) == {"verdict", "system", "system_verified", "gamma", "reasons", "mass_lower_bound",
+                          "box_radius", "box_kind", "mass_recomputed"}
         if path[:3] not in (("barrier", "system", "sha256"), ("barrier", "system", "title")):
             assert r["verdict"] == "REJECT", (path, junk[n % len(junk)])
 
@@ -504,11 +507,11 @@ def test_system_file(tmp_path):
     (tmp_path / "toy.npz").write_bytes(b"other weights")
     rejects(c, "sha256 differs from barrier.system.sha256.weights", system_path=str(toml))
     (tmp_path / "toy.npz").unlink()
-    rejects(c, "cannot read", system_path=str(toml))
+    rejects(c, "toy.npz: cannot open", system_path=str(toml))
     c = toy_cert()
     toml = write_system(tmp_path, c, dyn="-x + 2*u")  # hashes match the file, strings do not
     rejects(c, "'dynamics' differs", system_path=str(toml))
-    rejects(c, "cannot read", system_path=str(tmp_path / "missing.toml"))
+    rejects(c, "missing.toml: cannot open", system_path=str(tmp_path / "missing.toml"))
 
 
 def test_benchmark_system_tables_parse_with_the_checker():
@@ -544,21 +547,28 @@ def test_main(tmp_path, capsys):
     c["barrier"]["B"][1][1] = "-2"
     bad.write_text(json.dumps(c))
     assert main([str(good)]) == 0
-    assert capsys.readouterr().out.strip() == "ACCEPT toy gamma=1/2"
+    assert capsys.readouterr().out.strip() == ("ACCEPT toy gamma=1/2 (system taken from the file, not verified "
+                                               "against a system file: pass --system)")
     assert main([str(bad)]) == 1
     out = capsys.readouterr().out.splitlines()
     assert out[0] == "REJECT toy" and len(out) > 1
     assert main([str(bad), "--json"]) == 1
     r = json.loads(capsys.readouterr().out)
     assert r["verdict"] == "REJECT" and r["system"] == "toy" and r["reasons"]
-    assert main([str(tmp_path / "nope.json")]) == 1
-    assert "cannot read" in capsys.readouterr().out
+    # bad input (exit 2, one line on stderr, nothing on stdout): missing, not JSON, not certsym
     (tmp_path / "junk.json").write_text("{not json")
-    assert main([str(tmp_path / "junk.json"), "--json"]) == 1
-    assert json.loads(capsys.readouterr().out)["verdict"] == "REJECT"
+    (tmp_path / "other.json").write_text('{"format": "something else"}')
+    for argv in ([str(tmp_path / "nope.json")], [str(tmp_path / "junk.json"), "--json"], [str(tmp_path)],
+                 [str(tmp_path / "other.json")], [str(good), "--system", str(tmp_path / "nope.toml")]):
+        assert main(argv) == 2, argv
+        out = capsys.readouterr()
+        assert out.out == "" and out.err.count("\n") == 1 and out.err.startswith("certsym check: error: "), out
     toml = write_system(tmp_path, c2 := toy_cert())
     good.write_text(json.dumps(c2))
     assert main([str(good), "--system", str(toml)]) == 0
+    assert capsys.readouterr().out.strip().endswith(f"(system verified against {toml})")
+    assert main([str(good), "--system", str(toml), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["system_verified"] is True
     toml.write_text(toml.read_text() + "\n# edited\n")
     assert main([str(good), "--system", str(toml)]) == 1
 
@@ -576,4 +586,4 @@ def test_subprocess(tmp_path):
     assert r.returncode == 0 and r.stdout.startswith("ACCEPT plane gamma=1/4"), r.stdout + r.stderr
     r = run(str(bad), "--json")
     assert r.returncode == 1 and json.loads(r.stdout)["verdict"] == "REJECT"
-    assert run(str(tmp_path / "missing.json")).returncode == 1
+    assert run(str(tmp_path / "missing.json")).returncode == 2

@@ -24,6 +24,8 @@ from certsym.phase2.section import certify_weights, network_json
 from certsym.phase2.cover import build_cover, cover_root, encode_cover
 from certsym.checker import Malformed, arithmetic, network, problem, provenance, verdict
 from certsym.checker import check_certificate, main
+from certsym.checker.limits import Work
+from certsym.checker.network import mass_text
 from conftest import json_paths
 from certsym.io.controller import BNN
 from certsym.io.system import load_system
@@ -110,7 +112,8 @@ def test_generated_certificate_accepts(made, cert, tmp_path, capsys):
     r = accepts(cert)
     assert r["mass_lower_bound"] == w["mass_lower_bound"] and r["box_radius"] == box0(cert)["radius"]
     assert Fraction(r["mass_recomputed"]) >= Fraction(w["mass_lower_bound"]) > 0
-    assert set(r) == {"verdict", "system", "gamma", "reasons", "mass_lower_bound", "box_radius", "mass_recomputed"}
+    assert set(r) == {"verdict", "system", "system_verified", "gamma", "reasons", "mass_lower_bound", "box_radius",
+                      "box_kind", "mass_recomputed"}
     r = accepts(cert, system_path=str(TOML))
     assert r["mass_lower_bound"] == w["mass_lower_bound"]
     # the leaves really are of several kinds, and the tree is not trivial
@@ -120,8 +123,9 @@ def test_generated_certificate_accepts(made, cert, tmp_path, capsys):
     path.write_text(json.dumps(cert))
     assert main([str(path)]) == 0
     out = capsys.readouterr().out.strip()
-    assert out == (f"ACCEPT unstable_lds gamma={cert['barrier']['gamma']} mass>={w['mass_lower_bound']} "
-                   f"r={box0(cert)['radius']}")
+    assert out.startswith(f"ACCEPT unstable_lds gamma={cert['barrier']['gamma']} mass >= "
+                          f"{mass_text(Fraction(w['mass_lower_bound']))} r={box0(cert)['radius']} "
+                          "(S = mu +- r sigma: every weight within r sigma of its mean) (system taken from the file")
 
 
 def test_mass_recomputed_matches_the_radius_formula(made, cert):
@@ -400,8 +404,8 @@ def test_system_file_with_other_weights_rejects(made, cert, tmp_path):
     arrays["mW_0"] = arrays["mW_0"].copy()
     arrays["mW_0"][1, 3] = np.nextafter(arrays["mW_0"][1, 3], np.float32(10))
     np.savez(tmp_path / "unstable_lds.npz", **arrays)
-    rejects(cert, "sha256 differs from barrier.system.sha256.weights", "mW_0 differs",
-            system_path=str(tmp_path / TOML.name))
+    r = rejects(cert, "sha256 differs from barrier.system.sha256.weights", system_path=str(tmp_path / TOML.name))
+    assert not any("mW_0 differs" in x for x in r["reasons"])   # a mismatched NPZ is not unpacked
     # with the hash updated, the content check alone still fires
     c = copy.deepcopy(cert)
     c["barrier"]["system"]["sha256"]["weights"] = hashlib.sha256((tmp_path / "unstable_lds.npz").read_bytes()).hexdigest()
@@ -416,7 +420,8 @@ def test_system_file_with_other_weights_rejects(made, cert, tmp_path):
             (tmp_path / "unstable_lds.npz").read_bytes()).hexdigest()
         rejects(c, f"{key} differs from weights.network.std.{key[1:]}", system_path=str(tmp_path / TOML.name))
     (tmp_path / "unstable_lds.npz").write_bytes(b"not an npz")
-    rejects(cert, "cannot read as NPZ", system_path=str(tmp_path / TOML.name))
+    c["barrier"]["system"]["sha256"]["weights"] = hashlib.sha256(b"not an npz").hexdigest()
+    rejects(c, "cannot read as NPZ", system_path=str(tmp_path / TOML.name))
 
 
 @pytest.mark.parametrize("name", ["collision_avoidance", "unstable_lds_all", "pendulum"])
@@ -428,11 +433,11 @@ def test_npz_comparison_on_benchmarks(name):
     N = network.parse_network(net, s.n)
     assert [[p, k] for p, k in N.bayes] == [[p, k] for p, k in bnn.bayes_index]
     reasons = []
-    provenance.check_npz(N, str(s.weights_path), reasons)
+    provenance.check_npz(N, s.weights_path.read_bytes(), reasons)
     assert reasons == []
     if net["fixed_layer"] is not None:
         net["fixed_layer"]["b"][0] = q(Fraction(net["fixed_layer"]["b"][0]) + 1)
-        provenance.check_npz(network.parse_network(net, s.n), str(s.weights_path), reasons)
+        provenance.check_npz(network.parse_network(net, s.n), s.weights_path.read_bytes(), reasons)
         assert reasons and "mb differs" in reasons[0]
         net["fixed_layer"] = None
         with pytest.raises(Malformed):  # W_0 has 4 rows, not 2
@@ -469,10 +474,10 @@ def test_no_lie_bounding_box_rejects(cert):
     """The checker's own Lie bounding box is required (a polys domain has none)."""
     P = problem.build(cert)
     reasons, info = [], {}
-    verdict.check_weights(cert, P, reasons, info)
+    verdict.check_weights(cert, P, reasons, info, Work())
     assert reasons == [] and info["mass_claim"] == cert["weights"]["mass_lower_bound"]
     with pytest.raises(Malformed, match="needs the Lie bounding box"):
-        verdict.check_weights(cert, dataclasses.replace(P, bbox=None), reasons, info)
+        verdict.check_weights(cert, dataclasses.replace(P, bbox=None), reasons, info, Work())
 
 
 # ----------------------------------------------------------------------------- interval kernels

@@ -255,10 +255,10 @@ def test_malformed_never_crash(tmp_path):
 def test_unreadable_and_non_json_files(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "certsym-refutation", "steps": [')
-    assert cli_main(["check", str(bad)]) == 1
-    assert "REJECT" in capsys.readouterr().out
-    assert checker_main([str(tmp_path / "missing.json")]) == 1
-    assert "cannot read" in capsys.readouterr().out
+    assert cli_main(["check", str(bad)]) == 2      # bad input: one line on stderr
+    assert "not JSON" in capsys.readouterr().err
+    assert checker_main([str(tmp_path / "missing.json")]) == 2
+    assert "missing.json: cannot open" in capsys.readouterr().err
     doc = load("collision_avoidance")
     doc["steps"][0]["E"] = "not a box"
     (tmp_path / "m.json").write_text(json.dumps(doc))

@@ -15,6 +15,7 @@ import numpy as np
 import sympy
 from mpmath.libmp import libmpi
 
+from .limits import EXP_GUARD
 from .values import Malformed
 
 IV_PREC = 53  # bits of every interval evaluation (covers, remainder claims)
@@ -28,7 +29,27 @@ MAX_EXP = 100_000  # binary exponents of arb end points beyond this count as ove
 iadd, isub, imul, ipow = libmpi.mpi_add, libmpi.mpi_sub, libmpi.mpi_mul, libmpi.mpi_pow_int
 ZERO = (libmp.fzero, libmp.fzero)
 ONE = (libmp.fone, libmp.fone)
-FUNCTIONS = {sympy.sin: libmpi.mpi_sin, sympy.cos: libmpi.mpi_cos, sympy.tan: libmpi.mpi_tan, sympy.exp: libmpi.mpi_exp}
+GUARD = libmp.from_int(EXP_GUARD)
+
+
+def _guarded(f, name: str):
+    """f (mpi_exp, mpi_sin, mpi_cos, mpi_tan) on intervals within [-G, G], G = EXP_GUARD; beyond
+    it the trivially sound ranges instead of an argument reduction at millions of bits: exp is
+    increasing and positive ([0 or exp(lo), +inf]), sin and cos lie in [-1, 1], tan anywhere."""
+    def g(x, prec):
+        lo, hi = x
+        if libmp.mpf_le(libmp.mpf_neg(GUARD), lo) and libmp.mpf_le(hi, GUARD):
+            return f(x, prec)
+        if name != "exp":
+            return (libmp.from_int(-1), libmp.fone) if name in ("sin", "cos") else (libmp.fninf, libmp.finf)
+        clamp = lambda v: GUARD if libmp.mpf_gt(v, GUARD) else libmp.mpf_neg(GUARD) if libmp.mpf_lt(v, libmp.mpf_neg(GUARD)) else v  # noqa: E731
+        a, b = f((clamp(lo), clamp(hi)), prec)
+        return (libmp.fzero if libmp.mpf_lt(lo, libmp.mpf_neg(GUARD)) else a), (libmp.finf if libmp.mpf_gt(hi, GUARD) else b)
+    return g
+
+
+FUNCTIONS = {cls: _guarded(f, cls.__name__) for cls, f in ((sympy.sin, libmpi.mpi_sin), (sympy.cos, libmpi.mpi_cos),
+                                                          (sympy.tan, libmpi.mpi_tan), (sympy.exp, libmpi.mpi_exp))}
 
 
 def rat_interval(q: Fraction, prec: int = IV_PREC) -> tuple:

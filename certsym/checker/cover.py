@@ -8,6 +8,7 @@ import mpmath.libmp as libmp
 
 from .arithmetic import (IV_PREC, ZERO, Powers, frac, iadd, imul, isub, iv_eval, iv_poly, mean_value_form,
                          midpoint, rat_interval, span_interval)
+from .limits import MAX_LEAVES, at_most
 from .network import Network, iv_forward, iv_jacobian, iv_network, iv_preactivations
 from .problem import Problem
 from . import values as V
@@ -35,6 +36,14 @@ class LeafTests:
                             for d, m in zip(P.dB, P.models)] for k in range(P.S.n)]
         else:
             self.p = c(P.p)
+        # interval operations of one leaf test at most (the cover budget, limits.py): every
+        # compiled polynomial twice (the extension and the mean-value form), the network's
+        # passes over both layers (forward pass, Jacobian) for every coordinate
+        polys = [self.B, *self.dB, *(g for _, g in self.lie)]
+        polys += ([q for part in self.parts for q in part[:3]] + [q for row in self.second for t in row for q in t]
+                  if target == "state-wise" else [self.p])
+        units = len(N.mean["b_0"]) * (N.n_in + 2) + (0 if N.fixed is None else len(N.fixed[1]) * P.S.n)
+        self.ops = 2 * sum(sum(len(s) + 1 for _, s in q) for q in polys) + 3 * units * (P.S.n + 1)
 
     def affine(self, pw: list) -> tuple:
         """A = sum_i D_i (F0_i + R0_i), Bb = sum_i D_i (F1_i + R1_i), and the parts."""
@@ -143,14 +152,29 @@ def parse_cover(v, bbox, n: int, n_lie: int, target: str, what: str) -> list:
     return leaves
 
 
-def check_cover(P: Problem, N: Network, tests: LeafTests, b: int, box: dict, lo: list, hi: list) -> list:
-    """Every leaf of weights.boxes[b].cover holds for the weight box [lo, hi]."""
+def count_leaves(boxes: list) -> int:
+    """The leaves the covers of the weight boxes claim (their "l" nodes), at most MAX_LEAVES."""
+    total = 0
+    for b, box in enumerate(boxes):
+        nodes = dct(dct(box, f"weights.boxes[{b}]", ("cover",))["cover"], f"weights.boxes[{b}].cover",
+                    ("nodes",))["nodes"]
+        total += sum(1 for node in lst(nodes, f"weights.boxes[{b}].cover.nodes") if isinstance(node, list) and node and node[0] == "l")
+        at_most(total, MAX_LEAVES, "weights: cover leaves")
+    return total
+
+
+def check_cover(P: Problem, N: Network, tests: LeafTests, b: int, box: dict, lo: list, hi: list,
+                progress=None, done: int = 0, total: int = 0) -> list:
+    """Every leaf of weights.boxes[b].cover holds for the weight box [lo, hi]; progress(leaves
+    checked, total, what) now and then (done: the leaves of the boxes before)."""
     wb, out = f"weights.boxes[{b}]", []
     leaves = parse_cover(box["cover"], P.bbox, P.S.n, len(P.lie[0]), tests.target, f"{wb}.cover")
     Wiv = iv_network(N, lo, hi)
     # kernel: the cheap reasons (one polynomial) first, then those with the network
     order = sorted(range(len(leaves)), key=lambda k: leaves[k][1] in ("cond", "tube"))
-    for done, k in enumerate(order, 1):
+    for count, k in enumerate(order, 1):
+        if progress is not None and count % 512 == 0:
+            progress(done + count, total, f"{wb}.cover")
         X, reason = leaves[k]
         why = tests.check(reason, [(c[2], c[3]) for c in X], Wiv)
         if why is not None:
@@ -158,6 +182,6 @@ def check_cover(P: Problem, N: Network, tests: LeafTests, b: int, box: dict, lo:
             out.append(f"{wb}.cover: leaf {k} ({reason!r}) on [{text}] fails: {why}")
             if len(out) == LEAF_FAILURES:
                 out.append(f"{wb}.cover: stopped after {LEAF_FAILURES} failing leaves "
-                           f"({len(leaves) - done} leaves not checked)")
+                           f"({len(leaves) - count} leaves not checked)")
                 break
     return out

@@ -50,12 +50,14 @@ def arb_compile(e, index: dict):
 class Loop:
     """The closed loop at the constant weights w. layers: (fixed layer (mW rows, mb) or None,
     W0 rows, b0, W1, b1) exactly as Fractions, arb_layers the same as arb; exact: the states
-    whose dynamics is a rational constant c_i (carried exactly, without arb)."""
+    whose dynamics is a rational constant c_i (carried exactly, without arb); size: operations of
+    one evaluation of the closed loop (the steps budget, limits.py)."""
     n: int
     f: tuple
     layers: tuple
     arb_layers: tuple
     exact: dict
+    size: int
 
 
 def build_loop(S, f0s: list, f1s: list, layers: tuple) -> Loop:
@@ -68,8 +70,10 @@ def build_loop(S, f0s: list, f1s: list, layers: tuple) -> Loop:
                   conv(W1), arb_q(b1))
     exact = {i: Fraction(int(f0.p), int(f0.q)) for i, (f0, f1) in enumerate(zip(f0s, f1s))
              if f0.is_Rational and f1 == 0}
+    size = sum(sympy.count_ops(f) + 1 for f in f0s + f1s) + len(b0) * (len(W0) + 2) + (
+        0 if fixed is None else len(fixed[1]) * (S.n + 1))
     return Loop(S.n, tuple((arb_compile(f0, index), arb_compile(f1, index)) for f0, f1 in zip(f0s, f1s)),
-                layers, arb_layers, exact)
+                layers, arb_layers, exact, size)
 
 
 def forward(L: Loop, X: list):

@@ -16,21 +16,26 @@ BOX_BUDGET = 200_000  # boxes one remainder claim may use before it is rejected
 BFS_BOXES = 4096  # of which the first are taken breadth first
 
 
-def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET) -> str | None:
+def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET, work=None, what: str = "") -> str | None:
     """Prove lo <= e(x) <= hi for all x in box; None if proven, else why not. Bisection of the
     widest coordinate e depends on, breadth first for BFS_BOXES boxes (counterexamples early),
     then depth first (thin boxes). A box is done when the natural extension e(X) or the
-    mean-value form at its midpoint m lies in [lo, hi]; e(m) outside it is a counterexample."""
+    mean-value form at its midpoint m lies in [lo, hi]; e(m) outside it is a counterexample.
+    work (limits.Work), if given, is charged the size of the expressions evaluated per box."""
     index = {s: i for i, s in enumerate(syms)}
     used = [i for i, s in enumerate(syms) if s in e.free_symbols]
     f = compile_expr(e, index)
-    grads = [(i, compile_expr(sympy.diff(e, syms[i]), index)) for i in used]
+    derivatives = [sympy.diff(e, syms[i]) for i in used]
+    grads = [(i, compile_expr(d, index)) for i, d in zip(used, derivatives)]
+    ops = sum(sympy.count_ops(t) + 1 for t in [e, e] + derivatives)
     queue = collections.deque([[span_interval(a, b) for a, b in box]])
     count = 0
     while queue:
         count += 1
         if count > budget:
             return f"not proven within {budget} boxes"
+        if work is not None:
+            work.spend("models", ops, what)
         X = queue.popleft() if count <= BFS_BOXES else queue.pop()
         mid = [midpoint(x) for x in X]
         M = [(m, m) if i in used else X[i] for i, m in enumerate(mid)]
@@ -58,7 +63,7 @@ def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET) -> str | 
     return None
 
 
-def check_models(P: Problem, budget: int = BOX_BUDGET) -> list:
+def check_models(P: Problem, work) -> list:
     """The remainder claims of every dynamics model."""
     S, out = P.S, []
     for i, m in enumerate(P.models):
@@ -73,6 +78,6 @@ def check_models(P: Problem, budget: int = BOX_BUDGET) -> list:
                     out.append(f"{label} fails: the difference is 0")
             elif P.bbox is None:
                 out.append(f"{label}: not exact, and the Lie region has no bounding box")
-            elif why := verify_range(d, S.syms, m.box, lo, hi, budget):
+            elif why := verify_range(d, S.syms, m.box, lo, hi, work=work, what=label):
                 out.append(f"{label} not verified: {why}")
     return out

@@ -12,6 +12,7 @@ import flint
 
 from .arithmetic import (IV_PREC, MASS_PREC, ZERO, arb_exact, arb_precision, arb_q, drelu, iadd, imul, rat_interval,
                          relu, span_interval)
+from .limits import MAX_BOXES, MAX_UNITS, at_most
 from .values import Malformed, dct, lst, rat
 
 PARAMS = ("W_0", "b_0", "W_1", "b_1")
@@ -28,6 +29,7 @@ def _matrix(v, what: str, rows: int | None, cols: int | None) -> list:
     cols = len(lst(v[0], f"{what}[0]")) if v and cols is None else cols
     if not v or cols < 1:
         raise Malformed(f"{what}: expected a non-empty matrix")
+    at_most(cols, MAX_UNITS, f"{what}: units of a layer")
     return [[rat(s, f"{what}[{i}][{j}]") for j, s in enumerate(lst(row, f"{what}[{i}]", cols))]
             for i, row in enumerate(v)]
 
@@ -68,11 +70,13 @@ def check_bayes_index(N: Network, index, what: str) -> None:
                         "(W_0 row-major, b_0, W_1, b_1), in order")
 
 
-def parse_boxes(N: Network, boxes, reasons: list) -> list:
+def parse_boxes(N: Network, boxes, reasons: list, work) -> list:
     """weights.boxes -> [(lo, hi)]: lo <= hi, exactly mean -+ r*std with a radius, containing
     mean -+ r*std with an inner radius, pairwise disjoint interiors."""
     K, out, mu, sd = len(N.bayes), [], N.mu, N.sd
-    for b, box in enumerate(lst(boxes, "weights.boxes")):
+    at_most(len(lst(boxes, "weights.boxes")), MAX_BOXES, "weights.boxes: boxes")
+    work.spend("disjoint", len(boxes) ** 2 / 2 * K, f"weights.boxes: {len(boxes)} boxes of {K} weights")
+    for b, box in enumerate(boxes):
         wb = f"weights.boxes[{b}]"
         box = dct(box, wb, ("lo", "hi", "cover"))
         lo, hi = ([rat(s, f"{wb}.{e}[{k}]") for k, s in enumerate(lst(box[e], f"{wb}.{e}", K))] for e in ("lo", "hi"))
@@ -120,6 +124,15 @@ def decimal_down(q: Fraction, sig: int = 20) -> str:
         return "0"
     d = decimal.Context(prec=sig, rounding=decimal.ROUND_FLOOR).divide(q.numerator, q.denominator).normalize()
     return f"{d:f}" if d.adjusted() >= -4 else f"{d:e}"
+
+
+def mass_text(q: Fraction) -> str:
+    """A mass as a short decimal never above it: 6 significant digits rounded down, or within
+    1e-4 of 1, "1 - d" with d = 1 - q rounded up to 2 significant digits."""
+    if 0 < 1 - q < Fraction(1, 10**4):
+        d = decimal.Context(prec=2, rounding=decimal.ROUND_CEILING).divide((1 - q).numerator, (1 - q).denominator)
+        return f"1 - {d:.1e}"
+    return decimal_down(q, 6)
 
 
 def iv_network(N: Network, lo: list, hi: list) -> dict:

@@ -12,6 +12,7 @@ import sympy
 
 from . import values as V
 from .arithmetic import Space
+from .limits import MAX_STATES, at_most
 from .sets import constraints, lie_region, parse_region, unsafe_pieces
 from .values import RESERVED, Malformed, check_tree, dct, interval, lst, parse_expr, rat
 
@@ -43,9 +44,10 @@ def read_system(sysraw) -> tuple:
     if not isinstance(sysraw["name"], str):
         raise Malformed(f"barrier.system.name: expected a string, got {sysraw['name']!r:.80}")
     states, control = lst(sysraw["states"], "barrier.system.states"), sysraw["control"]
-    for s in states + [control]:
-        if not isinstance(s, str) or not s.isidentifier() or keyword.iskeyword(s) or s in RESERVED:
-            raise Malformed(f"barrier.system: bad variable name {s!r:.80}")
+    at_most(len(states), MAX_STATES, "barrier.system.states: states")
+    for s in states + [control]:  # ASCII: Python's parser NFKC-normalises identifiers (a fullwidth x is x)
+        if not isinstance(s, str) or not s.isascii() or not s.isidentifier() or keyword.iskeyword(s) or s in RESERVED:
+            raise Malformed(f"barrier.system: bad variable name {s!r:.80} (ASCII identifiers only)")
     if len(set(states + [control])) != len(states) + 1 or not states:
         raise Malformed("barrier.system: states and control must be distinct, with at least one state")
     S, u = Space(states), sympy.Symbol(control)

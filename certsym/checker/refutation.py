@@ -21,12 +21,13 @@ from fractions import Fraction
 
 from . import values as V
 from .arithmetic import ARB_PRECS, CONST_PREC, MAX_ORDER, arb_precision, compile_expr, ends
+from .limits import MAX_STEPS, Work, at_most
 from .enclosure import Loop, build_loop, enclose_step, subset
 from .network import PARAMS, check_bayes_index, parse_network
 from .problem import read_system
 from .provenance import check_npz, check_system_file
 from .sets import parse_region, relation
-from .values import Malformed, dct, integer, lst, rat
+from .values import Malformed, dct, integer, lst, rat, shown
 
 FORMAT = "certsym-refutation"
 VERSION = 1
@@ -223,11 +224,21 @@ def check_step(P: Refutation, k: int, step, X: list) -> tuple[list, Fraction, li
     return Xn, h, out
 
 
+def step_units(P: Refutation, steps: list) -> float:
+    """arb operations of the steps, estimated (the steps budget, limits.py): series terms
+    (order + 1)^2 times the closed loop's size, scaled by the precision."""
+    size = P.loop.size
+    orders = [s.get("order") if isinstance(s, dict) and type(s.get("order")) is int else MAX_ORDER for s in steps]
+    return sum((min(max(p, 1), MAX_ORDER) + 1) ** 2 for p in orders) * size * max(1.0, P.prec / 128) ** 1.5
+
+
 def _check(ref, system_path, reasons: list, info: dict) -> None:
     P = load(ref, system_path, reasons, info)
     steps = lst(ref["steps"], "steps")
     if not steps:
         raise Malformed("steps: expected at least one step")
+    at_most(len(steps), MAX_STEPS, "steps: steps")
+    Work().spend("steps", step_units(P, steps), f"steps: {len(steps)} steps")
     X, t, failed = P.x0, Fraction(0), 0
     with arb_precision(P.prec):
         for k, step in enumerate(steps):
@@ -251,7 +262,7 @@ def check_refutation(ref: dict, system_path: str | None = None) -> dict:
     """Check a parsed refutation; never raises. Returns verdict ("REFUTED" or "REJECT"),
     system, radius, steps, time (t_N, a decimal string) and reasons."""
     reasons: list = []
-    info = {"system": "?", "radius": None, "steps": None, "time": None}
+    info = {"system": "?", "system_verified": system_path is not None, "radius": None, "steps": None, "time": None}
     try:
         _check(ref, system_path, reasons, info)
     except Malformed as exc:
@@ -260,7 +271,7 @@ def check_refutation(ref: dict, system_path: str | None = None) -> dict:
         reasons.append(f"malformed refutation ({type(exc).__name__}: {exc})")
     t = info["time"]
     return {"verdict": "REJECT" if reasons else "REFUTED", "system": info["system"],
-            "radius": info["radius"], "steps": info["steps"],
+            "system_verified": info["system_verified"], "radius": info["radius"], "steps": info["steps"],
             "time": None if t is None else f"{float(t):.10g}", "reasons": reasons}
 
 
@@ -270,8 +281,8 @@ def is_refutation(doc) -> bool:
 
 def summary(result: dict) -> str:
     """The REFUTED line of a verdict."""
-    w = "the mean weights" if result["radius"] == "0" else f"constant weights in W(R = {result['radius']})"
-    return (f"REFUTED {result['system']}: {w} drive the closed loop from Theta into X_u within Psi "
+    w = "the mean weights" if result["radius"] == "0" else f"constant weights in W(R = {shown(result['radius'])})"
+    return (f"REFUTED {shown(result['system'])}: {w} drive the closed loop from Theta into X_u within Psi "
             f"by t = {result['time']} ({result['steps']} checked steps)")
 
 

@@ -5,9 +5,11 @@ intervals), nothing else; margins > 0 (initial >= 0); every Gram matrix symmetri
 (exact); every polynomial identity exact, with the constraint lists built by the checker."""
 
 import itertools
+import math
 
 from . import values as V
 from .arithmetic import is_psd
+from .limits import psd_units
 from .problem import Problem
 from .values import Malformed, dct, integer, lst, rat
 
@@ -17,7 +19,7 @@ def _vertex(key) -> str:
     return f"lie e={e} delta0=[{', '.join(map(str, d0))}] delta1=[{', '.join(map(str, d1))}]"
 
 
-def _claim(P: Problem, k: int, claim, seen: dict) -> list:
+def _claim(P: Problem, k: int, claim, seen: dict, work) -> list:
     """Check one claim (margin, Gram matrices, identity); records its key in seen."""
     S, out, n = P.S, [], P.S.n
     claim = dct(claim, f"claims[{k}]", ("kind", "margin", "sos", "multipliers", "eq_multipliers"))
@@ -39,6 +41,8 @@ def _claim(P: Problem, k: int, claim, seen: dict) -> list:
         label = f"claims[{k}] ({_vertex(key)})"
         lam = S.poly(V.poly(claim["lambda"], n, f"{label} lambda"))
         u = P.p + S.const(e)
+        work.spend("products", sum(len(d) * (len(m.F0) + 1 + (len(m.F1) + 1) * len(u)) for d, m in zip(P.dB, P.models))
+                   + len(lam) * len(P.B), label)
         L = sum((P.dB[i] * (m.F0 + S.const(d0[i]) + (m.F1 + S.const(d1[i])) * u) for i, m in enumerate(P.models)),
                 S.const(0))
         lhs, (ineqs, eqs) = L - lam * P.B - S.const(eps), P.lie
@@ -61,7 +65,10 @@ def _claim(P: Problem, k: int, claim, seen: dict) -> list:
                 grams.append((f"multipliers[{j}] (constraint {c})", Q))
             else:               # a free multiplier of equality c
                 terms = V.poly(mult["poly"], n, f"{w}.poly")
+            work.spend("products", len(terms) * len(cons[c]), w)
             rhs += S.poly(terms) * cons[c]
+    for name, Q in grams:  # every budget first, then the PSD tests
+        work.spend("psd", psd_units(Q), f"{label}: {name} Gram matrix")
     for name, Q in grams:
         if not is_psd(Q):
             sym = all(Q[a][b] == Q[b][a] for a in range(len(Q)) for b in range(a))
@@ -74,28 +81,44 @@ def _claim(P: Problem, k: int, claim, seen: dict) -> list:
     return out
 
 
-def check_claims(P: Problem, claims) -> list:
+def check_claims(P: Problem, claims, work) -> list:
     """Every claim, then exactly the required ones: initial, one per unsafe piece, one per
-    Lie vertex (level_set "sos", gamma >= 0)."""
+    Lie vertex (level_set "sos", gamma >= 0). No more claims than required are read."""
     out, seen = [], {}
     if P.gamma is not None and P.gamma < 0:
         out.append(f"gamma {P.gamma} < 0")
-    for k, claim in enumerate(lst(claims, "barrier.claims")):
+    ends0, ends1 = ([sorted(set(getattr(m, r))) for m in P.models] for r in ("R0", "R1"))
+    count = 1 + len(P.pieces)
+    if P.gamma is not None:
+        count += len({-P.gamma, P.gamma}) * math.prod(len(e) for e in ends0 + ends1)
+    if len(lst(claims, "barrier.claims")) > count:  # before any claim is read
+        raise Malformed(f"barrier.claims: {len(claims)} claims, but the certificate needs {count} (the initial "
+                        "claim, one per unsafe piece, one per Lie vertex)")
+    for k, claim in enumerate(claims):
         try:
-            out += _claim(P, k, claim, seen)
+            out += _claim(P, k, claim, seen, work)
         except Malformed as exc:
             out.append(str(exc))
-    required = {("initial",)} | {("unsafe", i) for i in range(len(P.pieces))}
-    if P.gamma is not None:
-        ends0, ends1 = ([sorted(set(getattr(m, r))) for m in P.models] for r in ("R0", "R1"))
-        required |= {("lie",) + v for v in itertools.product(
-            sorted({-P.gamma, P.gamma}), itertools.product(*ends0), itertools.product(*ends1))}
-    missing = sorted((key for key in required if key not in seen), key=str)
-    for key in missing[:10]:
+    def required():  # initial, the unsafe pieces, the Lie vertices (lazily: there may be many)
+        yield ("initial",)
+        yield from (("unsafe", i) for i in range(len(P.pieces)))
+        if P.gamma is not None:
+            yield from (("lie",) + v for v in itertools.product(
+                sorted({-P.gamma, P.gamma}), itertools.product(*ends0), itertools.product(*ends1)))
+
+    def is_required(key) -> bool:
+        if key[0] != "lie":
+            return True  # _claim checked the piece index
+        _, e, d0, d1 = key
+        return (P.gamma is not None and e in (-P.gamma, P.gamma) and all(d in ends for d, ends in zip(d0, ends0))
+                and all(d in ends for d, ends in zip(d1, ends1)))
+
+    extra = [k for key, k in seen.items() if not is_required(key)]
+    n_missing = count - (len(seen) - len(extra))
+    for key in itertools.islice((key for key in required() if key not in seen), 10):
         out.append("missing claim: " + (" ".join(map(str, key)) if key[0] != "lie" else _vertex(key)))
-    if len(missing) > 10:
-        out.append(f"... and {len(missing) - 10} more missing claims")
-    for key, k in seen.items():
-        if key not in required:
-            out.append(f"claims[{k}] is not a required claim (lie vertex outside the required set)")
+    if n_missing > 10:
+        out.append(f"... and {n_missing - 10} more missing claims")
+    for k in extra:
+        out.append(f"claims[{k}] is not a required claim (lie vertex outside the required set)")
     return out

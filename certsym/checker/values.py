@@ -1,7 +1,9 @@
 """Readers of the certificate's values (docs/CERTIFICATE.md, "Encodings", "`barrier.system`"):
 rationals as strings, integers, lists, objects, intervals, exponents, POLY, GRAM, and expression
-strings: checked as a Python AST against a whitelist (numbers, names, + - * / ** ^, unary +-,
-sin cos tan exp sqrt), parsed by sympy (decimals exact) and checked again. Malformed if not."""
+strings: ASCII text whose Python syntax tree (after ^ -> **, as sympy reads it) uses only
+numbers, names, + - * / **, unary +-, sin cos tan exp sqrt, checked against the limits
+(limits.py: length, depth, exponents evaluated exactly, the size of the expansion estimated)
+and then built into a sympy expression node by node (decimals exact; no eval). Malformed if not."""
 
 import ast
 import math
@@ -10,12 +12,24 @@ from fractions import Fraction
 
 import sympy
 
-MAX_EXPONENT = 10_000  # largest exponent accepted in a POLY, a GRAM basis or an expression
+from .limits import (MAX_COEFF_BITS, MAX_EXPANDED_BITS, MAX_EXPANDED_TERMS, MAX_EXPONENT, MAX_EXPONENT_BITS,
+                     MAX_EXPR_CHARS, MAX_EXPR_DEPTH, MAX_GRAM, MAX_LITERAL_CHARS, MAX_LITERAL_EXP, MAX_POLY_DEGREE,
+                     MAX_POLY_TERMS, MAX_ROOT_BITS, Malformed, at_most, bits, comb_capped, log2_ceil)
+
 RATIONAL = re.compile(r"[+-]?[0-9]+(/[0-9]+)?")
+NUMBER = re.compile(r"(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE]([+-]?[0-9]+))?")
 
 
-class Malformed(Exception):
-    """A part of the certificate that cannot be read; the message is the reason."""
+def shown(s) -> str:
+    """A string from a file as printed: printable ASCII as is, anything else escaped like
+    Python's unicode_escape (no control character or terminal escape sequence is printed)."""
+    return "".join(c if " " <= c <= "~" else c.encode("unicode_escape").decode("ascii") if c != "\x7f"
+                   else "\\x7f" for c in str(s))
+
+
+def lg(q: Fraction) -> int:
+    """An upper bound of log2 |numerator| + log2 denominator (0 for +-1)."""
+    return (abs(q.numerator) - 1).bit_length() + (q.denominator - 1).bit_length() if q else 0
 
 
 def rat(v, what: str) -> Fraction:
@@ -61,13 +75,16 @@ def box(v, n: int, what: str) -> list:  # n intervals
 
 
 def exponents(v, n: int, what: str) -> tuple:
-    return tuple(integer(e, what, 0, MAX_EXPONENT) for e in lst(v, what, n))
+    m = tuple(integer(e, what, 0, MAX_EXPONENT) for e in lst(v, what, n))
+    at_most(sum(m), MAX_POLY_DEGREE, f"{what}: total degree")
+    return m
 
 
 def poly(v, n: int, what: str) -> dict:
     """POLY -> {exponents: Fraction} (repeated exponent vectors summed)."""
     terms: dict = {}
-    for k, t in enumerate(lst(v, what)):
+    at_most(len(lst(v, what)), MAX_POLY_TERMS, f"{what}: terms")
+    for k, t in enumerate(v):
         e, c = lst(t, f"{what} term {k}", 2)
         m = exponents(e, n, f"{what} term {k} exponents")
         terms[m] = terms.get(m, 0) + rat(c, f"{what} term {k} coefficient")
@@ -77,7 +94,8 @@ def poly(v, n: int, what: str) -> dict:
 def gram(v, n: int, what: str) -> tuple[dict, list]:
     """GRAM -> (the terms of z^T Q z, Q as a list of lists of Fraction)."""
     v = dct(v, what, ("basis", "matrix"))
-    basis = [exponents(e, n, f"{what} basis[{i}]") for i, e in enumerate(lst(v["basis"], f"{what} basis"))]
+    at_most(len(lst(v["basis"], f"{what} basis")), MAX_GRAM, f"{what}: Gram matrix size")
+    basis = [exponents(e, n, f"{what} basis[{i}]") for i, e in enumerate(v["basis"])]
     m = len(basis)
     Q = [[rat(s, f"{what} matrix[{i}][{j}]") for j, s in enumerate(lst(row, f"{what} matrix[{i}]", m))]
          for i, row in enumerate(lst(v["matrix"], f"{what} matrix", m))]
@@ -95,33 +113,135 @@ def gram(v, n: int, what: str) -> tuple[dict, list]:
 FUNCS = {"sin": sympy.sin, "cos": sympy.cos, "tan": sympy.tan, "exp": sympy.exp, "sqrt": sympy.sqrt}
 FUNCTION_CLASSES = (sympy.sin, sympy.cos, sympy.tan, sympy.exp)  # sqrt parses to a Pow
 RESERVED = set(FUNCS) | {"pi", "Integer", "Rational", "Float", "Symbol", "Function", "Lambda"}  # sympify's own
+OPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b, ast.Mult: lambda a, b: a * b,
+       ast.Div: lambda a, b: a / b}
 
 
-def _check_ast(node, names: set, what: str, exponent: bool = False) -> None:
-    """Allow only numbers, known names, + - * / ** (^), unary +-, and calls of FUNCS."""
-    if isinstance(node, ast.Constant) and type(node.value) in (int, float):
-        if exponent and abs(node.value) > MAX_EXPONENT:
-            raise Malformed(f"{what}: exponent {node.value} too large")
-    elif isinstance(node, ast.Name):
-        if exponent:
-            raise Malformed(f"{what}: exponents must be numbers, got {node.id!r}")
-        if node.id not in names:
-            raise Malformed(f"{what}: unknown name {node.id!r}")
-    elif isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
-        _check_ast(node.operand, names, what, exponent)
-    elif isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub, ast.Mult, ast.Div)):
-        _check_ast(node.left, names, what, exponent)
-        _check_ast(node.right, names, what, exponent)
-    elif isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Pow, ast.BitXor)) and not exponent:
-        _check_ast(node.left, names, what)
-        _check_ast(node.right, names, what, exponent=True)  # constant exponents only
-    elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in FUNCS
-          and len(node.args) == 1 and not node.keywords and not exponent):
-        _check_ast(node.args[0], names, what)
-    elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id not in FUNCS:
-        raise Malformed(f"{what}: unknown name {node.func.id!r}")
-    else:
-        raise Malformed(f"{what}: unsupported syntax {ast.dump(node)[:60]}")
+def _depth(tree) -> int:
+    """Nesting depth of a syntax tree (iteratively: the tree may be deep)."""
+    deepest, stack = 0, [(tree, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if deepest > MAX_EXPR_DEPTH:
+            break
+        stack += [(c, d + 1) for c in ast.iter_child_nodes(node)]
+    return deepest
+
+
+class _Builder:
+    """One expression: each node checked against the whitelist and built into sympy, with an
+    estimate (terms, degree, coefficient bits) of its expansion; `terms` sums the estimates of
+    every node (what expanding the expression and its parts may create)."""
+
+    def __init__(self, text: str, tree, symbols: dict, what: str):
+        self.text, self.symbols, self.what, self.terms = text, symbols, what, 0
+        names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+        self.atoms = len(names) + sum(isinstance(n, (ast.Call, ast.BinOp)) for n in ast.walk(tree))
+
+    def fail(self, why: str):
+        raise Malformed(f"{self.what}: {why}")
+
+    def literal(self, node) -> Fraction:
+        text = ast.get_source_segment(self.text, node) or ""
+        m = NUMBER.fullmatch(text)
+        if type(node.value) not in (int, float) or m is None:
+            self.fail(f"unsupported number {shown(text)}")
+        if len(text) > MAX_LITERAL_CHARS or (m.group(1) and abs(int(m.group(1))) > MAX_LITERAL_EXP):
+            self.fail(f"number {shown(text[:40])} is over the checker's limits")
+        return Fraction(text)
+
+    def exponent(self, node) -> Fraction:
+        """The exact value of an exponent (numbers, + - * / **, unary +-), every intermediate
+        value of at most MAX_EXPONENT_BITS bits."""
+        if isinstance(node, ast.Constant):
+            v = self.literal(node)
+        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
+            v = self.exponent(node.operand) * (-1 if isinstance(node.op, ast.USub) else 1)
+        elif isinstance(node, ast.BinOp) and type(node.op) in OPS:
+            a, b = self.exponent(node.left), self.exponent(node.right)
+            if isinstance(node.op, ast.Div) and b == 0:
+                self.fail("division by zero in an exponent")
+            v = OPS[type(node.op)](a, b)
+        elif isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
+            a, b = self.exponent(node.left), self.exponent(node.right)
+            if b.denominator != 1 or (a == 0 and b < 0):
+                self.fail(f"exponent {shown(ast.get_source_segment(self.text, node))[:40]} is not rational")
+            if bits(a) * abs(b.numerator) > 4 * MAX_EXPONENT_BITS:
+                self.fail(f"exponent {shown(ast.get_source_segment(self.text, node))[:40]} too large")
+            v = a ** b.numerator
+        elif isinstance(node, ast.Name):
+            self.fail(f"exponents must be numbers, got {shown(node.id)!r}")
+        else:
+            self.fail("exponents must be numbers")
+        if bits(v) > MAX_EXPONENT_BITS:
+            self.fail(f"exponent {shown(ast.get_source_segment(self.text, node))[:40]} too large")
+        return v
+
+    def build(self, node):
+        """(sympy expression, (terms, degree, coefficient bits) of its expansion)."""
+        if isinstance(node, ast.Constant):
+            q = self.literal(node)
+            out = sympy.Rational(q.numerator, q.denominator), (1, 0, lg(q))
+        elif isinstance(node, ast.Name):
+            if node.id == "pi":
+                out = sympy.pi, (1, 1, 0)
+            elif node.id in self.symbols:
+                out = self.symbols[node.id], (1, 1, 0)
+            else:
+                self.fail(f"unknown name {shown(node.id)!r}")
+        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
+            e, est = self.build(node.operand)
+            out = (-e if isinstance(node.op, ast.USub) else e), est
+        elif isinstance(node, ast.BinOp) and type(node.op) in OPS:
+            (a, (ta, da, ba)), (b, (tb, db, bb)) = self.build(node.left), self.build(node.right)
+            if isinstance(node.op, (ast.Add, ast.Sub)):
+                est = (ta + tb, max(da, db), max(ba, bb) + 1)
+            elif isinstance(node.op, ast.Mult):
+                est = (min(ta * tb, self.monomials(da + db)), da + db, ba + bb + log2_ceil(min(ta, tb)))
+            elif b.is_Rational:
+                est = (ta, da, ba + bb)
+            else:                    # a / b: b's expansion is a factor of its own
+                est = (ta, da + 1, ba)
+            out = OPS[type(node.op)](a, b), est
+        elif isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
+            q = self.exponent(node.right)
+            if abs(q) > MAX_EXPONENT:
+                self.fail(f"exponent {q} too large")
+            a, (ta, da, ba) = self.build(node.left)
+            k = abs(q.numerator) // q.denominator
+            terms = 1 if ta == 1 else min(comb_capped(ta + k - 1, k, MAX_EXPANDED_TERMS), self.monomials(da * k))
+            est = (terms, da * k, ba * k + k * log2_ceil(ta))
+            self.count(est)
+            if q.denominator != 1 and a.is_Rational and bits(Fraction(int(a.p), int(a.q))) > MAX_ROOT_BITS:
+                self.fail(f"the root of a number of over {MAX_ROOT_BITS} bits")
+            if q < 0 or q.denominator != 1:   # a factor of its own after expansion
+                est = (1, 1, 0)
+            out = a ** sympy.Rational(q.numerator, q.denominator), est
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in FUNCS
+              and len(node.args) == 1 and not node.keywords):
+            a, _ = self.build(node.args[0])
+            if node.func.id == "sqrt" and a.is_Rational and bits(Fraction(int(a.p), int(a.q))) > MAX_ROOT_BITS:
+                self.fail(f"the root of a number of over {MAX_ROOT_BITS} bits")
+            out = FUNCS[node.func.id](a), (1, 1, 0)   # a factor of its own
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id not in FUNCS:
+            self.fail(f"unknown name {shown(node.func.id)!r}")
+        else:
+            self.fail(f"unsupported syntax {shown(ast.dump(node)[:60])}")
+        self.count(out[1])
+        return out
+
+    def monomials(self, degree: int) -> int:
+        """Monomials of total degree <= degree in the expression's atoms."""
+        return comb_capped(self.atoms + degree, min(self.atoms, degree), MAX_EXPANDED_TERMS)
+
+    def count(self, est) -> None:
+        terms, degree, b = est
+        self.terms += terms
+        if self.terms > MAX_EXPANDED_TERMS or degree > MAX_EXPONENT or b > MAX_COEFF_BITS \
+                or terms * b > MAX_EXPANDED_BITS:
+            self.fail(f"expression too large when expanded (over the checker's limits of {MAX_EXPANDED_TERMS} "
+                      f"terms, degree {MAX_EXPONENT}, {MAX_COEFF_BITS}-bit coefficients)")
 
 
 def check_tree(e, allowed: set, what: str) -> None:
@@ -139,20 +259,20 @@ def check_tree(e, allowed: set, what: str) -> None:
 
 
 def parse_expr(s, symbols: dict, what: str):
-    """Parse an expression string over the given symbols (name -> sympy.Symbol)."""
+    """Parse an expression string over the given symbols (name -> sympy.Symbol): sympy's
+    reading of it (^ is **, right-associative; decimals exact), built from the checked tree."""
     if not isinstance(s, str):
         raise Malformed(f"{what}: expected an expression string, got {s!r:.80}")
-    names = set(symbols) | set(FUNCS) | {"pi"}
+    at_most(len(s), MAX_EXPR_CHARS, f"{what}: characters of the expression")
+    if not s.isascii():  # Python's parser would NFKC-normalise identifiers: a fullwidth x is x
+        raise Malformed(f"{what}: non-ASCII character in {shown(s)[:80]!r}")
+    text = s.strip().replace("^", "**")  # sympy's convert_xor, at the token level
     try:
-        tree = ast.parse(s.strip(), mode="eval")
-    except SyntaxError:
-        raise Malformed(f"{what}: cannot parse {s!r}") from None
-    _check_ast(tree.body, names, what)
-    local = dict(FUNCS, pi=sympy.pi, **symbols)
-    try:
-        e = sympy.sympify(s, rational=True, locals=local)
-    except Exception as exc:  # sympy raises many kinds
-        raise Malformed(f"{what}: cannot parse {s!r} ({exc})") from None
+        tree = ast.parse(text, mode="eval")
+    except (SyntaxError, ValueError, RecursionError, MemoryError):
+        raise Malformed(f"{what}: cannot parse {shown(s)[:80]!r}") from None
+    at_most(_depth(tree), MAX_EXPR_DEPTH, f"{what}: nesting depth of the expression")
+    e, _ = _Builder(text, tree.body, symbols, what).build(tree.body)
     check_tree(e, set(symbols.values()), what)
     return e
 

@@ -8,46 +8,57 @@
                  the claimed mass <= the mass of W recomputed in arb;
   cover.py       each box's cover: a tree over the Lie bounding box, every leaf discharged.
 A file whose "format" is certsym-refutation is a refutation instead (refutation.py: REFUTED).
-Usage: python -m certsym.checker FILE [--system TOML] [--json]   (exit 0 ACCEPT or REFUTED, 1 REJECT)"""
+Usage: python -m certsym.checker FILE [--system TOML] [--json]   (exit 0 ACCEPT or REFUTED, 1 REJECT, 2 bad input)"""
 
 import argparse
 import json
+import sys
+import time
+from fractions import Fraction
 
 from . import problem, refutation
-from .cover import LeafTests, check_cover
-from .models import BOX_BUDGET, check_models
-from .network import check_bayes_index, decimal_down, mass_lower, parse_boxes, parse_network
+from .cover import LeafTests, check_cover, count_leaves
+from .files import read_file, read_json
+from .limits import MAX_TOML_BYTES, Work
+from .models import check_models
+from .network import check_bayes_index, decimal_down, mass_lower, mass_text, parse_boxes, parse_network
 from .provenance import check_npz, check_system_file
 from .sets import contains_reasons, parse_region
 from .sos_claims import check_claims
-from .values import Malformed, dct, lst, rat
+from .values import Malformed, dct, lst, rat, shown
 
 FORMAT = "certsym-certificate"
 SCHEMA_VERSIONS = (1, 2)  # 2 = 1 + barrier.level_set
 
 
-def check_weights(cert, P: problem.Problem, reasons: list, info: dict, npz_path: str | None = None) -> None:
+def check_weights(cert, P: problem.Problem, reasons: list, info: dict, work: Work, npz: bytes | None = None,
+                  progress=None) -> None:
     """Phase 2: network (and NPZ), weight boxes, one cover per box, the Gaussian mass."""
     w = dct(cert["weights"], "weights", ("target", "network", "bayes_index", "boxes", "mass_lower_bound"))
     boxes = lst(w["boxes"], "weights.boxes")
     first = boxes[0] if boxes and isinstance(boxes[0], dict) else {}
     info["box_radius"] = next((first[k] for k in ("radius", "inner_radius") if isinstance(first.get(k), str)), None)
+    info["box_kind"] = next((k for k in ("radius", "inner_radius") if isinstance(first.get(k), str)), None)
     target = w["target"]
     if target not in ("state-wise", "tube"):
         raise Malformed(f"weights.target: expected 'state-wise' or 'tube', got {target!r:.80}")
     N = parse_network(w["network"], P.S.n)
     check_bayes_index(N, w["bayes_index"], "weights.bayes_index")
-    if npz_path is not None:
-        check_npz(N, npz_path, reasons)
-    parsed = parse_boxes(N, boxes, reasons)
+    if npz is not None:
+        check_npz(N, npz, reasons)
+    parsed = parse_boxes(N, boxes, reasons, work)
     claim = rat(w["mass_lower_bound"], "weights.mass_lower_bound")
     if claim < 0:
         raise Malformed(f"weights.mass_lower_bound {claim} < 0")
     if P.bbox is None:
         raise Malformed("weights: the cover needs the Lie bounding box, and this domain has none")
     tests = LeafTests(P, N, target)
+    total = count_leaves(boxes)   # every limit before the first leaf test
+    work.spend("cover", total * tests.ops, f"weights: {total} cover leaves")
+    done = 0
     for b, (lo, hi) in enumerate(parsed):
-        reasons += check_cover(P, N, tests, b, boxes[b], lo, hi)
+        reasons += check_cover(P, N, tests, b, boxes[b], lo, hi, progress=progress, done=done, total=total)
+        done += count_leaves([boxes[b]])
     bound = mass_lower(N, parsed)
     info["mass_recomputed"] = decimal_down(bound)
     if claim > 0 and claim > bound:
@@ -78,68 +89,103 @@ def _header(cert, info: dict) -> None:
         info["system"] = barrier["system"]["name"]
 
 
-def _check(cert, system_path, reasons: list, info: dict, budget: int) -> None:
+def _check(cert, system_path, reasons: list, info: dict, progress) -> None:
     _header(cert, info)
+    work = Work()
     P = problem.build(cert)
-    npz_path = None if system_path is None else check_system_file(cert["barrier"]["system"], system_path, reasons)
+    npz = None if system_path is None else check_system_file(cert["barrier"]["system"], system_path, reasons)
     reasons += [r for key, raw, ex in P.regions
                 for r in contains_reasons(parse_region(raw, P.S.n, False, f"barrier.system.{key}"), ex, f"set {key}")]
-    reasons += check_models(P, budget)
-    reasons += check_claims(P, cert["barrier"]["claims"])
+    reasons += check_models(P, work)
+    reasons += check_claims(P, cert["barrier"]["claims"], work)
     if "weights" in cert:
-        check_weights(cert, P, reasons, info, npz_path)
+        check_weights(cert, P, reasons, info, work, npz, progress)
 
 
-def check_certificate(cert: dict, system_path: str | None = None, budget: int = BOX_BUDGET) -> dict:
-    """Check a parsed certificate; never raises. Returns verdict, system, gamma, reasons,
-    mass_lower_bound (the claim, on ACCEPT), box_radius (of boxes[0]) and mass_recomputed."""
+def check_certificate(cert: dict, system_path: str | None = None, progress=None) -> dict:
+    """Check a parsed certificate; never raises. Returns verdict, system, system_verified (the
+    certificate was compared with the system file system_path), gamma, reasons,
+    mass_lower_bound (the claim, on ACCEPT), box_radius (of boxes[0]) and mass_recomputed.
+    progress(done, total, what), if given, is called now and then during the cover checks."""
     reasons: list = []
-    info = {"system": "?", "gamma": "?", "box_radius": None, "mass_recomputed": None, "mass_claim": None}
+    info = {"system": "?", "gamma": "?", "box_radius": None, "box_kind": None, "mass_recomputed": None,
+            "mass_claim": None}
     try:
-        if isinstance(cert, Malformed):  # main: the file could not be read
+        if isinstance(cert, Malformed):  # the file could not be read
             raise cert
-        _check(cert, system_path, reasons, info, budget)
+        _check(cert, system_path, reasons, info, progress)
     except Malformed as exc:
         reasons.append(str(exc))
     except Exception as exc:  # a malformed certificate must never crash the checker
-        reasons.append(f"malformed certificate ({type(exc).__name__}: {exc})")
+        reasons.append(f"malformed certificate ({type(exc).__name__}: {shown(exc)[:200]})")
     return {"verdict": "REJECT" if reasons else "ACCEPT", "system": info["system"],
-            "gamma": info["gamma"], "reasons": reasons,
+            "system_verified": system_path is not None, "gamma": info["gamma"], "reasons": reasons,
             "mass_lower_bound": None if reasons else info["mass_claim"],
-            "box_radius": info["box_radius"], "mass_recomputed": info["mass_recomputed"]}
+            "box_radius": info["box_radius"], "box_kind": info["box_kind"],
+            "mass_recomputed": info["mass_recomputed"]}
+
+
+class Progress:
+    """Lines on stderr during long cover checks: from 2 s on a terminal (then every 2 s),
+    otherwise from 10 s (then every 10 s); never on stdout. The verdict does not depend on it."""
+
+    def __init__(self, stream=None, clock=time.monotonic):
+        self.stream, self.clock = stream or sys.stderr, clock
+        every = 2.0 if getattr(self.stream, "isatty", lambda: False)() else 10.0
+        self.start, self.every, self.next = clock(), every, clock() + every
+
+    def __call__(self, done: int, total: int, what: str) -> None:
+        now = self.clock()
+        if now >= self.next:
+            self.next = now + self.every
+            print(f"certsym check: {what}: {done} of {total} leaves checked ({now - self.start:.0f} s)",
+                  file=self.stream, flush=True)
 
 
 def main(argv=None) -> int:
     """The command line of both file formats: a certificate (ACCEPT) or, by its "format" field,
-    a refutation (REFUTED, refutation.py)."""
+    a refutation (REFUTED, refutation.py). Exit 0 ACCEPT or REFUTED, 1 REJECT, 2 when FILE or
+    SYSTEM cannot be read (missing, not a regular file, over the size limit, not JSON or TOML,
+    a repeated JSON key) or FILE is not a certsym file (one line on stderr)."""
     ap = argparse.ArgumentParser(prog="python -m certsym.checker",
                                  description="Check a certsym certificate or refutation file.")
-    ap.add_argument("file")
-    ap.add_argument("--system", metavar="TOML", help="the system file the file must be about")
-    ap.add_argument("--json", action="store_true", help="print the verdict as JSON")
+    ap.add_argument("file", help="a certificate or refutation file (JSON)")
+    ap.add_argument("--system", metavar="TOML", help="the system file the file must be about "
+                    "(without it, the system is taken from the file itself and not verified)")
+    ap.add_argument("--json", action="store_true", help="print the verdict as JSON (on stdout)")
     args = ap.parse_args(argv)
     try:
-        with open(args.file, encoding="utf-8") as fh:
-            doc = json.load(fh)
-    except (OSError, ValueError, RecursionError) as exc:
-        doc = Malformed(f"cannot read {args.file}: {exc}")
+        doc = read_json(args.file, "certificate file")
+        if args.system is not None:
+            read_file(args.system, MAX_TOML_BYTES, "system file")
+        if not isinstance(doc, dict) or doc.get("format") not in (FORMAT, refutation.FORMAT):
+            fmt = doc.get("format") if isinstance(doc, dict) else None
+            raise Malformed(f"{shown(args.file)}: not a certsym certificate or refutation (format {fmt!r:.60})")
+    except Malformed as exc:
+        print(f"certsym check: error: {shown(exc)}", file=sys.stderr)
+        return 2
     if refutation.is_refutation(doc):
         result = refutation.check_refutation(doc, args.system)
         good, line = "REFUTED", refutation.summary(result)
     else:
-        result = check_certificate(doc, args.system)
+        result = check_certificate(doc, args.system, progress=Progress())
         good, line = "ACCEPT", _accept_line(result)
+    where = ("(system verified against " + shown(args.system) + ")" if result["system_verified"] else
+             "(system taken from the file, not verified against a system file: pass --system)")
     if args.json:
         print(json.dumps(result, indent=2))
     elif result["verdict"] == good:
-        print(line)
+        print(f"{line} {where}")
     else:
-        print("\n".join([f"REJECT {result['system']}"] + [f"  {r}" for r in result["reasons"]]))
+        print("\n".join([f"REJECT {shown(result['system'])}"] + [f"  {shown(r)}" for r in result["reasons"]]))
     return 0 if result["verdict"] == good else 1
 
 
 def _accept_line(result: dict) -> str:
-    extra = "" if result["mass_lower_bound"] is None else f" mass>={result['mass_lower_bound']}"
-    extra += "" if result["box_radius"] is None else f" r={result['box_radius']}"
+    extra = "" if result["mass_lower_bound"] is None else f" mass >= {mass_text(Fraction(result['mass_lower_bound']))}"
+    if result["box_radius"] is not None:
+        extra += f" r={shown(result['box_radius'])} " + (
+            "(S = mu +- r sigma: every weight within r sigma of its mean)" if result["box_kind"] == "radius"
+            else "(the first box contains S = mu +- r sigma)")
     tube = f"gamma={result['gamma']}" if result["gamma"] is not None else "level-set=cover"
-    return f"ACCEPT {result['system']} {tube}{extra}"
+    return f"ACCEPT {shown(result['system'])} {tube}{extra}"
