@@ -228,17 +228,17 @@ def test_missing_and_non_npz_files(tmp_path):
         BNN.load(tmp_path / "nope.npz", 2)
     junk = tmp_path / "junk.npz"
     junk.write_text("this is not a zip archive\n")
-    with pytest.raises(CertsymError, match="not a readable NPZ"):
+    with pytest.raises(CertsymError, match="cannot read as NPZ"):
         BNN.load(junk, 2)
     npy = tmp_path / "single.npy"
     np.save(npy, np.zeros(3))
-    with pytest.raises(CertsymError, match="not an NPZ"):
+    with pytest.raises(CertsymError, match="cannot read as NPZ"):
         BNN.load(npy, 2)
     obj = tmp_path / "obj.npz"
     a = _good_arrays()
     a["mb_0"] = np.array([{"x": 1}, None, 3], dtype=object)
     np.savez(obj, **a)
-    with pytest.raises(CertsymError, match="'mb_0'"):
+    with pytest.raises(CertsymError, match="'mb_0': dtype object"):
         BNN.load(obj, 2)
     with pytest.raises(CertsymError, match="is not a regular file"):
         BNN.load(tmp_path, 2)

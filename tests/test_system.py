@@ -1,5 +1,6 @@
 """System files: exact parsing, canonical constraints, and one-line errors on bad input."""
 
+import json
 import subprocess
 import sys
 from fractions import Fraction
@@ -49,8 +50,8 @@ def test_canonical_constraints(bench):
 
 
 BAD = [
-    ({'x2 = "(1 - x1**2)*x2 - x1 + u"': 'x2 = "(1 - x1**2)*x2 - z + u"'}, "", "unknown symbol"),
-    ({'x2 = "(1 - x1**2)*x2 - x1 + u"': 'x2 = "foo(x1) + u"'}, "", "unknown function"),
+    ({'x2 = "(1 - x1**2)*x2 - x1 + u"': 'x2 = "(1 - x1**2)*x2 - z + u"'}, "", "unknown name 'z'"),
+    ({'x2 = "(1 - x1**2)*x2 - x1 + u"': 'x2 = "foo(x1) + u"'}, "", "unknown name 'foo'"),
     ({'x2 = "(1 - x1**2)*x2 - x1 + u"': ''}, "", "no entry for state"),
     ({'x1 = "x2"': 'x1 = "x2"\nx3 = "x1"'}, "", "unknown state"),
     ({'box = [["-2", "2"], ["-2", "2"]]': 'box = [["2", "-2"], ["-2", "2"]]'}, "", "inverted"),
@@ -61,7 +62,7 @@ BAD = [
     ({'weights = "oscillator.npz"': 'weights = "missing.npz"'}, "", "not found"),
     ({'x1 = "x2"': 'x1 = "x2 +"'}, "", "cannot parse"),
     ({'name = "oscillator"': 'name = "Osc illator"'}, "", "name must match"),
-    ({'x1 = "x2"': 'x1 = "x2/0"'}, "", "not finite"),
+    ({'x1 = "x2"': 'x1 = "x2/0"'}, "", "unsupported value zoo"),
 ]
 
 
@@ -76,7 +77,7 @@ def test_bad_input_one_line_error(system_copy, replace, append, message):
 def test_malformed_toml(tmp_path):
     p = tmp_path / "bad.toml"
     p.write_text("name = [unclosed\n")
-    with pytest.raises(CertsymError, match="malformed TOML"):
+    with pytest.raises(CertsymError, match="not TOML"):
         load_system(p)
 
 
@@ -88,7 +89,7 @@ def _cli(*args, cwd=None):
 def test_cli_bad_input_exit_codes(system_copy, tmp_path):
     path = system_copy("oscillator", {'x1 = "x2"': 'x1 = "q + x2"'})
     r = _cli("barrier", path, "-o", tmp_path / "out.json")
-    assert r.returncode == 2 and "unknown symbol" in r.stderr
+    assert r.returncode == 2 and "unknown name 'q'" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "out.json").exists()
     r = _cli("barrier", tmp_path / "nope.toml")
@@ -112,3 +113,58 @@ def test_cli_bad_weights(system_copy, tmp_path):
 def test_singular_dynamics_refused(bench, tmp_path):
     r = _cli("barrier", bench / "bicycle_steering.toml", "-o", tmp_path / "b.json")
     assert r.returncode == 2 and "pole" in r.stderr
+
+
+# ----------------------------------------------------------------------------- TOML numbers (issue 9)
+
+NUMBERS = {'outside_box = [["-1.2", "1.2"], ["-1.2", "1.2"]]': "outside_box = [[-1.2, 1.2], [-12e-1, 1.20]]",
+           'box = [["-1.2", "1.2"], ["-1.2", "1.2"]]': "box = [[-1.2, 1.2], [-1.2, 1.2]]",
+           'box = [["-0.4", "0.4"], ["-0.4", "0.4"]]': "box = [[-0.4, 4e-1], [-0.4, 0.4]]"}
+
+
+def test_toml_numbers_are_read_from_their_text(system_copy, tmp_path):
+    """Numbers written as TOML numbers are exact (decimals from their text, never through a
+    float), and the certificate stores them as the checker reads them back from the file."""
+    from certsym.checker.files import read_toml
+    s = load_system(system_copy("unstable_lds", NUMBERS))
+    assert s.domain.box == [(Fraction(-6, 5), Fraction(6, 5))] * 2
+    assert s.initial.box == [(Fraction(-2, 5), Fraction(2, 5))] * 2 and s.unsafe[0].raw[1] == ["-1.2", "1.20"]
+    table = s.system_table()
+    _, toml = read_toml(s.source_path)
+    assert all(table[k] == toml[k] for k in ("dynamics", "domain", "initial", "unsafe"))
+    ball = system_copy("pendulum", {'outside_box = [["-0.9", "0.9"], ["-2", "2"]]':
+                                    "ball = {center = [2, -1], radius = 0.35}"})
+    b = load_system(ball).unsafe[0]
+    assert b.center == [2, -1] and b.radius == Fraction(35, 100) and b.raw == {"center": ["2", "-1"], "radius": "0.35"}
+
+
+@pytest.mark.parametrize("value, message", [("true", "got bool"), ("inf", "not a finite number"),
+                                            ("nan", "not a finite number"), ("1979-05-27", "got date")])
+def test_toml_values_that_are_not_numbers_are_refused(system_copy, value, message):
+    path = system_copy("unstable_lds", {'box = [["-0.4", "0.4"], ["-0.4", "0.4"]]':
+                                        f'box = [["-0.4", {value}], ["-0.4", "0.4"]]'})
+    with pytest.raises(CertsymError, match="initial.box\\[0\\]\\[1\\]: ") as err:
+        load_system(path)
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_certificate_of_a_file_with_toml_numbers_checks_against_it(system_copy, tmp_path):
+    """End to end: phase 1 on unstable_lds written with TOML numbers, then `certsym check
+    --system` on that file: ACCEPT."""
+    path = system_copy("unstable_lds", NUMBERS)
+    out = tmp_path / "lds.json"
+    r = _cli("barrier", path, "-o", out, "--search-time", "120")
+    assert r.returncode == 0, r.stderr[-2000:]
+    cert = json.loads(out.read_text())
+    assert cert["barrier"]["system"]["domain"] == {"box": [["-1.2", "1.2"], ["-1.2", "1.2"]]}
+    r = _cli("check", out, "--system", path)
+    assert r.returncode == 0 and r.stdout.startswith("ACCEPT unstable_lds") and "system verified" in r.stdout, r.stdout
+
+
+def test_dynamics_not_affine_in_the_control_are_refused_at_load(system_copy):
+    path = system_copy("oscillator", {'x2 = "(1 - x1**2)*x2 - x1 + u"': 'x2 = "(1 - x1**2)*x2 - x1 + u**2"'})
+    with pytest.raises(CertsymError, match="dynamics.x2 = .* is not affine in the control u") as err:
+        load_system(path)
+    assert "\n" not in str(err.value)
+    r = _cli("generate", path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "not affine" in r.stderr

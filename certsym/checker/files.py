@@ -109,7 +109,7 @@ def read_npz(data: bytes, what: str) -> dict:
             if total > MAX_NPZ_BYTES:
                 raise Malformed(f"{what}: members decompress to {total} bytes, over the checker's limit of "
                                 f"{MAX_NPZ_BYTES}")
-            return {i.filename[:-4]: _npy(zf.read(i), f"{what}: {shown(i.filename)}") for i in infos}
+            return {i.filename[:-4]: _npy(zf.read(i), f"{what}: key {shown(i.filename[:-4])!r}") for i in infos}
     except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError, NotImplementedError) as exc:
         raise Malformed(f"{what}: cannot read as NPZ ({type(exc).__name__}: {shown(exc)[:100]})") from None
 

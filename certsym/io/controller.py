@@ -23,7 +23,6 @@ All arrays are held as float64; the stored float32 values convert exactly, so
 from __future__ import annotations
 
 import hashlib
-import zipfile
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -31,6 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from certsym.checker.files import read_file, read_npz
+from certsym.checker.limits import MAX_NPZ_BYTES
+from certsym.checker.values import Malformed
 from certsym.errors import CertsymError
 
 PARAM_NAMES: tuple[str, ...] = ("W_0", "b_0", "W_1", "b_1")
@@ -133,23 +135,15 @@ class BNN:
         if not isinstance(n_states, (int, np.integer)) or n_states < 1:
             raise CertsymError(f"{path}: number of states must be a positive integer, got {n_states!r}")
         n_states = int(n_states)
-        try:
-            npz = np.load(path, allow_pickle=False)
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            raise CertsymError(f"{path} is not a readable NPZ file ({type(exc).__name__})") from None
-        if not isinstance(npz, np.lib.npyio.NpzFile):
-            raise CertsymError(f"{path} is a single .npy array, not an NPZ archive of named arrays")
-        raw: dict[str, np.ndarray] = {}
-        with npz:
-            for key in npz.files:
-                if key not in ALLOWED_KEYS:
-                    raise CertsymError(
-                        f"{path}: unexpected key '{key}' (allowed: {', '.join(sorted(ALLOWED_KEYS))})"
-                    )
-                try:
-                    raw[key] = np.asarray(npz[key])
-                except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-                    raise CertsymError(f"{path}: key '{key}' cannot be read ({type(exc).__name__})") from None
+        try:  # as the checker reads it: the zip directory and the array headers first (files.py)
+            raw = read_npz(read_file(path, MAX_NPZ_BYTES, "controller weights file"), f"controller weights file {path}")
+        except Malformed as exc:
+            raise CertsymError(str(exc)) from None
+        for key in raw:
+            if key not in ALLOWED_KEYS:
+                raise CertsymError(
+                    f"{path}: unexpected key '{key}' (allowed: {', '.join(sorted(ALLOWED_KEYS))})"
+                )
         for p in PARAM_NAMES:
             if "m" + p not in raw:
                 raise CertsymError(f"{path}: required key 'm{p}' is missing")

@@ -9,9 +9,9 @@ docs/CERTIFICATE.md fixes, so that the independent checker derives the same list
 
 from __future__ import annotations
 
+import decimal
 import random
 import re
-import tomllib
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
+from certsym.checker.files import read_toml
+from certsym.checker.values import Malformed, parse_expr
 from certsym.errors import CertsymError
-from certsym.io.certificate import parse_file
 from certsym.io.controller import file_sha256
 from certsym.poly.polynomial import rational_str
 
@@ -31,27 +32,12 @@ REGION_KINDS = ("box", "ball", "outside_box", "polys")
 
 
 def parse_expression(text, symbols: dict[str, sp.Symbol], where: str) -> sp.Expr:
-    """Parse a SymPy expression with exact rationals in a closed namespace."""
-    if not isinstance(text, (str, int)):
-        raise CertsymError(f"{where}: expected an expression string, got {text!r}")
-    text = str(text)
-    if not re.fullmatch(r"[A-Za-z0-9_+\-*/(). ]+", text):
-        raise CertsymError(f"{where}: malformed expression {text!r}")
-    namespace = dict(ALLOWED_FUNCTIONS)
-    namespace.update(symbols)
+    """Parse an expression exactly as the checker does (certsym.checker.values.parse_expr: the
+    same whitelist, limits and reading, decimals exact), with the generator's symbols."""
     try:
-        expr = sp.sympify(text, locals=namespace, rational=True)
-    except (sp.SympifyError, SyntaxError, TypeError, ValueError, AttributeError) as exc:
-        raise CertsymError(f"{where}: cannot parse {text!r} ({type(exc).__name__})") from None
-    if not isinstance(expr, sp.Expr):
-        raise CertsymError(f"{where}: {text!r} is not an arithmetic expression")
-    unknown = sorted(str(s) for s in expr.free_symbols if s not in symbols.values())
-    if unknown:
-        raise CertsymError(f"{where}: unknown symbol(s) {', '.join(unknown)} in {text!r}")
-    undefined = sorted(str(f.func) for f in expr.atoms(sp.Function)
-                       if f.func not in (sp.sin, sp.cos, sp.tan, sp.exp))
-    if undefined:
-        raise CertsymError(f"{where}: unknown function(s) {', '.join(undefined)} in {text!r}")
+        expr = parse_expr(text, symbols, where)
+    except Malformed as exc:
+        raise CertsymError(str(exc)) from None
     if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
         raise CertsymError(f"{where}: {text!r} is not finite")
     return expr
@@ -352,8 +338,36 @@ def sample_region(region: Region, rng, k: int) -> np.ndarray:
     return X
 
 
+def read_system_file(path) -> tuple[Path, dict]:
+    """The TOML table of a system file, read as the checker reads it (certsym.checker.files:
+    a regular file within the size limit; numbers in dynamics and regions as their text, so
+    that "-3" and -3, "0.35" and 0.35 are the same exact value)."""
+    path = Path(path)
+    if not path.exists():
+        raise CertsymError(f"{path}: no such system file")
+    try:
+        return path, read_toml(path)[1]
+    except Malformed as exc:
+        raise CertsymError(str(exc)) from None
+
+
+def _paper(table, where: str) -> dict:
+    """The [paper] table with its decimals as floats (figures for comparison only)."""
+    if not isinstance(table, dict):
+        raise CertsymError(f"{where}: [paper] must be a table")
+    return {k: float(v) if isinstance(v, decimal.Decimal) else v for k, v in table.items()}
+
+
+def _affine_in_control(system_dynamics, states, u, where: str) -> None:
+    """Every dx/dt must be affine in the control (docs/CERTIFICATE.md, MODEL)."""
+    for s, f in zip(states, system_dynamics):
+        if sp.expand(sp.diff(f, u, 2)) != 0:
+            raise CertsymError(f"{where}: dynamics.{s} = {f} is not affine in the control {u} "
+                               "(certsym needs dx/dt = f0(x) + f1(x) u)")
+
+
 def load_system(path) -> System:
-    path, data = parse_file(path, "system", tomllib.loads, (tomllib.TOMLDecodeError,), "malformed TOML")
+    path, data = read_system_file(path)
     where = path.name
     for key in ("name", "states", "control", "dynamics", "domain", "initial", "unsafe",
                 "controller"):
@@ -389,6 +403,7 @@ def load_system(path) -> System:
         raise CertsymError(f"{where}: [dynamics] has entries for unknown state(s) "
                            f"{', '.join(extra)}")
     dynamics = [parse_expression(dyn[s], with_u, f"{where}: dynamics.{s}") for s in states]
+    _affine_in_control(dynamics, states, with_u[control], where)
     n = len(states)
     domain = parse_region(data["domain"], n, xs, f"{where}: domain", "domain")
     initial = parse_region(data["initial"], n, xs, f"{where}: initial", "initial")
@@ -408,11 +423,10 @@ def load_system(path) -> System:
     if not weights_path.is_file():
         raise CertsymError(f"{where}: weights file {controller['weights']} not found "
                            f"(looked in {path.parent})")
-    paper = data.get("paper", {})
     system = System(name=name, title=str(data.get("title", name)), states=list(states),
                     control=control, dynamics_raw={s: str(dyn[s]) for s in states},
                     dynamics=dynamics, domain=domain, initial=initial, unsafe=unsafe,
-                    weights_path=weights_path, paper=paper if isinstance(paper, dict) else {},
+                    weights_path=weights_path, paper=_paper(data.get("paper", {}), where),
                     source_path=path.resolve(),
                     sha256={"system": file_sha256(path), "weights": file_sha256(weights_path)})
     check_initial_meets_unsafe(system)
