@@ -11,7 +11,7 @@ from certsym.version import __version__
 
 api = lazy_module("certsym.api")
 API = ("load_system", "generate", "barrier", "weights", "check", "refute", "write_json", "write_latex",
-       "write_plot", "CheckResult", "GenerateResult", "RefuteResult", "LoadedSystem")
+       "write_plot", "summary", "import_torch", "CheckResult", "GenerateResult", "RefuteResult", "LoadedSystem")
 __all__ = ["__version__", *API]
 
 

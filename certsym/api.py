@@ -24,12 +24,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from certsym import checker, generator as G
+from certsym import checker, generator as G, progress
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.io.controller import BNN
 from certsym.io.system import System
-from certsym.tools import latex, plot, refute as R
+from certsym.tools import latex, plot, refute as R, torch_import
 from certsym.tools.simulate import find_unsafe_trajectory
 
 
@@ -126,14 +126,15 @@ def generate(system_path, output=None, log=G.log_stderr, **options) -> GenerateR
     t0 = time.time()
     opts = _options(options)
     system, bnn = G.load(system_path)
-    try:
-        cert = G.both(system, bnn, opts, log)
-    except NotCertified as exc:
-        why = _diagnosis(system, bnn, opts.seed)
-        raise NotCertified(f"{why}; {exc}" if why else str(exc)) from None
-    cert["meta"]["system_file"] = str(Path(system_path))
-    out = None if output is None else Path(output)
-    return _result(cert, G.finish(cert, system, out), t0, out)
+    with progress.heartbeat(log) as log:
+        try:
+            cert = G.both(system, bnn, opts, log)
+        except NotCertified as exc:
+            why = _diagnosis(system, bnn, opts.seed)
+            raise NotCertified(f"{why}; {exc}" if why else str(exc)) from None
+        cert["meta"]["system_file"] = str(system.source_path)   # written relative to the certificate
+        out = None if output is None else Path(output)
+        return _result(cert, G.finish(cert, system, out), t0, out)
 
 
 def barrier(system_path, output=None, log=G.log_stderr, **options) -> GenerateResult:
@@ -141,22 +142,29 @@ def barrier(system_path, output=None, log=G.log_stderr, **options) -> GenerateRe
     t0 = time.time()
     opts = _options(options)
     system, bnn = G.load(system_path)
-    cert = G.barrier(system, bnn, opts, log)
-    verdict = G.check(cert, system)
-    cert["meta"]["system_file"] = str(Path(system_path))
+    with progress.heartbeat(log) as log:
+        cert = G.barrier(system, bnn, opts, log)
+        verdict = G.check(cert, system)
+    cert["meta"]["system_file"] = str(system.source_path)
     out = None if output is None else Path(output)
     if out is not None:
         certificate.write(cert, out)
     return _result(cert, verdict, t0, out)
 
 
-def system_of(cert: dict, given=None):
-    """The system file a certificate names (meta.system_file), unless one is given."""
+def system_of(cert: dict, given=None, cert_path=None):
+    """The system file given, else the one the certificate names (meta.system_file, relative
+    to the certificate's folder; older certificates: to a folder above it or the working
+    directory; certificate.resolve_system_file)."""
     if given:
         return given
-    path = cert.get("meta", {}).get("system_file")
-    if not path:
+    name = cert.get("meta", {}).get("system_file")
+    if not name:
         raise CertsymError("the certificate does not name its system file; pass --system")
+    path = certificate.resolve_system_file(cert, cert_path)
+    if path is None:
+        raise CertsymError(f"the certificate's system file {name} is not found (relative to the certificate "
+                           f"{cert_path or '(not a file)'} or the working directory); pass --system")
     return path
 
 
@@ -165,13 +173,15 @@ def weights(cert_path, system=None, output=None, log=G.log_stderr, **options) ->
     t0 = time.time()
     opts = _options(options)
     cert = certificate.read(cert_path)
-    sysobj, bnn = G.load(system_of(cert, system))
+    sysobj, bnn = G.load(system_of(cert, system, cert_path))
+    cert["meta"]["system_file"] = str(sysobj.source_path)
     if sysobj.sha256 != cert["barrier"]["system"]["sha256"]:
         raise CertsymError(f"{cert_path}: the certificate speaks of other system or weights files "
                            f"than {sysobj.source_path.name} (sha256 differs)")
-    cert = G.weights(cert, sysobj, bnn, opts, log)
-    out = None if output is None else Path(output)
-    return _result(cert, G.finish(cert, sysobj, out), t0, out)
+    with progress.heartbeat(log) as log:
+        cert = G.weights(cert, sysobj, bnn, opts, log)
+        out = None if output is None else Path(output)
+        return _result(cert, G.finish(cert, sysobj, out), t0, out)
 
 
 def check(cert_or_path, system=None) -> CheckResult:
@@ -190,12 +200,31 @@ def refute(system_path, radius="mean", output=None, log=G.log_stderr, seed: int 
     t_final, order, prec, max_candidates (tools/refute.py). NotCertified when none is found."""
     system, bnn = G.load(system_path)
     out = None if output is None else Path(output)
-    ref, verdict = R.refute(system, bnn, R.parse_radius(system, radius), out, np.random.default_rng(seed),
-                            log=log, system_file=str(Path(system_path)), **options)
+    R_value = R.parse_radius(system, radius)
+    log(f"certsym refute {system.name}: W(R) = mu +- R sigma, R = {radius}")
+    with progress.heartbeat(log) as log:
+        ref, verdict = R.refute(system, bnn, R_value, out, np.random.default_rng(seed),
+                                log=log, system_file=str(system.source_path), **options)
     m = ref["meta"]
     return RefuteResult(ref, verdict, Fraction(ref["radius"]), m["weights"], [Fraction(v) for v in ref["x0"]],
                         sum((Fraction(s["h"]) for s in ref["steps"]), Fraction(0)), m["steps"],
                         m["crossing_steps"], {"generate": m["time_generate_s"], "check": m["time_check_s"]}, out)
+
+
+def summary(cert: dict) -> str:
+    """One line on a certificate's weight set: the uniform box S (radius and mass), the first
+    box (S or a shaped box, its inner radius and mass) and the union W, masses rounded down."""
+    return G.summary(cert)
+
+
+def import_torch(model, output, layers=None, fixed=None) -> "torch_import.ImportResult":
+    """A PyTorch one-hidden-layer ReLU BNN as certsym's NPZ, bit for bit: model a .pt file
+    (a state_dict, loaded with weights_only=True), a state_dict or an nn.Module, with mean and
+    std tensors per layer (weight_mu / weight_sigma, weight_rho with sigma = log1p(exp(rho)),
+    ...), Pyro AutoNormal parameters, or certsym's names; the accepted conventions are in
+    certsym/tools/torch_import.py and the README. layers: the prefixes of the hidden and output
+    layer; fixed: of a deterministic first layer. Returns (path, arrays, description)."""
+    return torch_import.import_torch(model, output, layers=layers, fixed=fixed)
 
 
 def write_json(cert: dict, path) -> Path:
@@ -204,19 +233,28 @@ def write_json(cert: dict, path) -> Path:
     return Path(path)
 
 
-def write_latex(cert: dict, path, cert_path: str = "CERT.json", fragment: bool = False) -> Path:
-    """The paper-appendix LaTeX of a certificate (fragment: a body to \\input)."""
-    certificate.atomic_write_text(path, latex.latex_appendix(cert, cert_path, fragment=fragment))
+def write_latex(cert: dict, path, cert_path: str = "CERT.json", fragment: bool = False, system=None) -> Path:
+    """The paper-appendix LaTeX of a certificate (fragment: a body to \\input); cert_path is
+    where the certificate is (its system file is found from there, unless `system` is given)."""
+    system_file = None
+    if system is not None or cert.get("meta", {}).get("system_file"):
+        try:
+            system_file = Path(system_of(cert, system, cert_path if Path(cert_path).is_file() else None))
+        except CertsymError:
+            system_file = None
+    certificate.atomic_write_text(path, latex.latex_appendix(cert, cert_path, fragment=fragment,
+                                                             system_file=system_file))
     return Path(path)
 
 
 def write_plot(cert_or_system, path, system=None) -> Path:
-    """A PNG of a certificate (dict or file; its system file from meta or `system`) or of a
-    system file without a certificate (the mean network's trajectories)."""
+    """A PNG of a certificate (dict or file; its system file from meta, found relative to the
+    certificate, or `system`) or of a system file without a certificate (the mean network's
+    trajectories)."""
     if not isinstance(cert_or_system, dict) and str(cert_or_system).endswith(".toml"):
         cert, loaded = None, G.load(cert_or_system)
     else:
         cert = cert_or_system if isinstance(cert_or_system, dict) else certificate.read(cert_or_system)
-        loaded = G.load(system_of(cert, system))
+        loaded = G.load(system_of(cert, system, None if isinstance(cert_or_system, dict) else cert_or_system))
     plot.plot_certificate(cert, *loaded, Path(path))
     return Path(path)

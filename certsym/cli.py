@@ -9,7 +9,8 @@ tool (tools/).
   certsym refute SYSTEM.toml [--radius R|paper|mean] [-o FILE]              checked counterexample
   certsym latex CERT [-o FILE] [--fragment]                                 paper-appendix LaTeX
   certsym plot CERT|SYSTEM.toml [-o FILE.png]                               level set, trajectories
-  certsym bench [NAMES...] [--phase1] [--intervals] [--jobs N]              the benchmarks, tables
+  certsym bench [NAMES...] [--examples DIR] [--out DIR] [--phase1] [--jobs N]  the benchmarks, tables
+  certsym import-torch MODEL.pt -o WEIGHTS.npz                              a PyTorch BNN as certsym's NPZ
 
 Exit codes: 0 success / ACCEPT, 1 REJECT, 2 bad input, 3 not certified.
 """
@@ -25,9 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from certsym import checker
+from certsym.checker.network import decimal_down
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.lazy import lazy_module
+from certsym.version import __version__
 
 api = lazy_module("certsym.api")                  # the generator: loaded by the commands using it
 bench = lazy_module("certsym.tools.bench")
@@ -39,7 +42,7 @@ def _log(*args) -> None:
 
 
 BARRIER_OPTIONS = ("deg_p", "deg_b", "fit", "taylor_degree", "seed", "deg_b_max", "search_time")
-WEIGHTS_OPTIONS = ("target", "max_boxes", "weight_set", "union_time", "delta", "samples", "seed")
+WEIGHTS_OPTIONS = ("target", "max_boxes", "weight_set", "union_time", "delta", "samples", "seed", "keep_uniform")
 
 
 def default_output(system_name: str) -> Path:
@@ -59,7 +62,7 @@ def cmd_barrier(args) -> int:
     r = api.barrier(args.system, output=_output(args, args.system), log=_log, **_options(args, BARRIER_OPTIONS))
     cert = r.certificate
     print(f"{cert['barrier']['system']['name']}: gamma = {cert['barrier']['gamma']} "
-          f"(~{float(Fraction(cert['barrier']['gamma'])):.4g}), deg B = {cert['meta']['deg_B']}, "
+          f"(>= {decimal_down(Fraction(cert['barrier']['gamma']), 4)}), deg B = {cert['meta']['deg_B']}, "
           f"{len(cert['barrier']['claims'])} exact SOS claims, checked ACCEPT, "
           f"{time.time() - t0:.1f} s -> {r.path}")
     return 0
@@ -68,10 +71,8 @@ def cmd_barrier(args) -> int:
 def cmd_weights(args) -> int:
     r = api.weights(args.certificate, system=args.system, output=Path(args.output or args.certificate), log=_log,
                     **_options(args, WEIGHTS_OPTIONS))
-    section, stats = r.certificate["weights"], r.certificate["meta"]["phase2"]
-    print(f"{r.verdict.system}: box S = mu +- {stats['box_radius_float']:.4g} sigma, mass >= "
-          f"{section['mass_lower_bound']} (~{stats['mass_float']:.4g}), "
-          f"{stats['boxes']} box(es), {stats['cover_leaves']} cover leaves, checked ACCEPT, "
+    stats = r.certificate["meta"]["phase2"]
+    print(f"{r.verdict.system}: {api.summary(r.certificate)}; {stats['cover_leaves']} cover leaves, checked ACCEPT, "
           f"{stats['time_phase2_s']:.1f} s -> {r.path}")
     return 0
 
@@ -79,12 +80,7 @@ def cmd_weights(args) -> int:
 def cmd_generate(args) -> int:
     r = api.generate(args.system, output=_output(args, args.system), log=_log, route=args.route,
                      **_options(args, BARRIER_OPTIONS + WEIGHTS_OPTIONS))
-    w = r.certificate["weights"]
-    box = w["boxes"][0]
-    shape = "box S = mu +-" if "radius" in box else "shaped box containing S = mu +-"
-    more = f" and {len(w['boxes']) - 1} more boxes" if len(w["boxes"]) > 1 else ""
-    print(f"{r.verdict.system}: route {r.route}, {shape} {float(r.box_radius):.4g} sigma{more}, mass >= "
-          f"{float(r.mass):.10g}, checked ACCEPT -> {r.path}")
+    print(f"{r.verdict.system}: route {r.route}; {api.summary(r.certificate)}; checked ACCEPT -> {r.path}")
     return 0
 
 
@@ -97,7 +93,6 @@ def cmd_check(args) -> int:
 def cmd_refute(args) -> int:
     system = api.load_system(args.system).system
     out = Path(args.output) if args.output else Path("certificates") / "refutations" / f"{system.name}.json"
-    _log(f"certsym refute {system.name}: W(R) = mu +- R sigma, R = {args.radius}")
     try:
         r = api.refute(args.system, radius=args.radius, output=out, log=_log, seed=args.seed,
                        samples=args.samples, t_final=args.time, order=args.order, prec=args.prec)
@@ -210,7 +205,8 @@ def _falsify_search(system, bnn, r_hi: float, strategies, args) -> int:
 
 def cmd_latex(args) -> int:
     out = Path(args.output) if args.output else Path(args.certificate).with_suffix(".tex")
-    api.write_latex(certificate.read(args.certificate), out, args.certificate, fragment=args.fragment)
+    api.write_latex(certificate.read(args.certificate), out, args.certificate, fragment=args.fragment,
+                    system=args.system)
     print(f"wrote {out}")
     return 0
 
@@ -222,25 +218,37 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_import_torch(args) -> int:
+    layers = None if args.layers is None else tuple(args.layers.split(","))
+    out = api.import_torch(args.model, args.output, layers=layers, fixed=args.fixed)
+    print(f"wrote {out.path}: {out.description}")
+    return 0
+
+
 def cmd_bench(args) -> int:
+    layout = bench.Layout.make(args.examples, args.out, args.results, args.readme, args.no_readme)
     if args.intervals:
         for name in args.names or ["unstable_lds", "unstable_lds_all", "chesi_4d"]:
-            bench.interval_throughput(name, log=_log)
+            bench.interval_throughput(name, layout, log=_log)
         return 0
     if args.phase1:
-        return bench.phase1(args.names, Path(args.out) / "phase1", not args.no_readme, log=_log)
-    return bench.main(args.names, Path(args.out), [], not args.no_readme, log=_log, jobs=args.jobs)
+        return bench.phase1(args.names, layout, log=_log)
+    return bench.main(args.names, layout, [], log=_log, jobs=args.jobs)
 
 
 def _barrier_options(b) -> None:
-    b.add_argument("system")
-    b.add_argument("--deg-p", type=int, default=None, help="degree of p (default: the paper's)")
-    b.add_argument("--deg-b", type=int, default=None, help="degree of B (default: the paper's)")
+    b.add_argument("system", help="the system file (TOML, examples/benchmarks/README.md)")
+    b.add_argument("--deg-p", type=int, default=None,
+                   help="degree of the polynomial controller p (sos route; default: [paper] deg_p of the system "
+                        "file, else 2)")
+    b.add_argument("--deg-b", type=int, default=None,
+                   help="degree of B (default: sos route [paper] deg_B of the system file, else 2; network route 4)")
     b.add_argument("--fit", default="region", choices=["region", "trajectories", "mixed", "minimax"],
                    help="where p is fitted to the mean network (default: region)")
-    b.add_argument("--taylor-degree", type=int, default=5)
-    b.add_argument("--seed", type=int, default=0)
-    b.add_argument("-o", "--output", default=None, help="default: certificates/NAME.json")
+    b.add_argument("--taylor-degree", type=int, default=5,
+                   help="degree of the Taylor models of non-polynomial dynamics (default 5)")
+    b.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0; the runs are repeatable)")
+    b.add_argument("-o", "--output", default=None, help="the certificate file (default: certificates/NAME.json)")
     b.add_argument("--deg-b-max", type=int, default=None,
                    help="if no barrier of degree --deg-b is found, retry with degree +2, ... up "
                         "to this (e.g. pendulum_all: --deg-b-max 4)")
@@ -249,60 +257,83 @@ def _barrier_options(b) -> None:
 
 
 def _weights_options(w) -> None:
-    w.add_argument("--target", default="state-wise", choices=["state-wise", "tube"])
+    w.add_argument("--target", default="state-wise", choices=["state-wise", "tube"],
+                   help="state-wise (default): dB/dt > 0 on B = 0 for the network itself; tube: the network "
+                        "stays within p +- gamma (the paper's condition)")
     w.add_argument("--max-boxes", type=int, default=200_000,
-                   help="cover size limit per radius tried")
+                   help="cover size limit per radius tried (default 200000)")
     w.add_argument("--weight-set", default="union", choices=["box", "union", "sampled"],
                    help="box: S (or the shaped box) alone; union (default): more disjoint boxes "
                         "by branch and bound in weight space; sampled: the paper's Algorithm 1 "
                         "(boxes w' +- delta*sigma at posterior samples, disjoint ones kept)")
+    w.add_argument("--keep-uniform", action="store_true",
+                   help="keep S = mu +- r sigma (with its own cover) as the first box, never a shaped box, so "
+                        "that 'every weight within r sigma' is in the certificate; the union grows around S")
     w.add_argument("--union-time", type=float, default=120.0,
                    help="seconds for the union or sampled boxes (default 120)")
-    w.add_argument("--delta", default="1/2", help="half-width of the sampled boxes, in sigmas")
-    w.add_argument("--samples", type=int, default=200, help="posterior samples (sampled)")
+    w.add_argument("--delta", default="1/2", help="half-width of the sampled boxes, in sigmas (default 1/2)")
+    w.add_argument("--samples", type=int, default=200, help="posterior samples of --weight-set sampled (default 200)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="certsym", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap.add_argument("--version", action="version", version=f"certsym {__version__}",
+                    help="print the version and exit")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     b = sub.add_parser("barrier", help="phase 1: barrier certificate for p +- gamma")
     _barrier_options(b)
     b.set_defaults(func=cmd_barrier)
     w = sub.add_parser("weights", help="phase 2: add a verified safe weight set to a certificate")
-    w.add_argument("certificate")
-    w.add_argument("--system", default=None, help="default: the system file the certificate names")
+    w.add_argument("certificate", help="a phase-1 certificate (certsym barrier)")
+    w.add_argument("--system", default=None,
+                   help="its system file (default: the one the certificate names, found relative to it)")
     _weights_options(w)
-    w.add_argument("--seed", type=int, default=0, help="seed of the sampled boxes")
-    w.add_argument("-o", "--output", default=None, help="default: overwrite the certificate")
+    w.add_argument("--seed", type=int, default=0, help="seed of the sampled boxes (default 0)")
+    w.add_argument("-o", "--output", default=None, help="the certificate file (default: overwrite the certificate)")
     w.set_defaults(func=cmd_weights)
     g = sub.add_parser("generate", help="phase 1 and phase 2")
     _barrier_options(g)
     _weights_options(g)
     g.add_argument("--route", default="best", choices=["best", "network", "sos"],
                    help="network: B searched against the network; sos: the paper's B for "
-                        "p +- gamma; best (default): both, keep the larger mass")
+                        "p +- gamma; best (default): both, keep the larger mass (a route that cannot beat "
+                        "the mass found stops)")
     g.set_defaults(func=cmd_generate)
     c = sub.add_parser("check", help="re-check a certificate (or a refutation) with the independent checker")
-    c.add_argument("file")
-    c.add_argument("--system", default=None, help="also confirm it speaks of this system file")
-    c.add_argument("--json", action="store_true")
+    c.add_argument("file", help="a certificate or refutation file (JSON)")
+    c.add_argument("--system", default=None, metavar="SYSTEM.toml",
+                   help="also confirm it speaks of this system file (without it, the system is taken from "
+                        "the file and not verified)")
+    c.add_argument("--json", action="store_true", help="print the verdict as JSON on stdout (masses as fractions)")
     c.set_defaults(func=cmd_check)
     lx = sub.add_parser("latex", help="paper-appendix LaTeX of a certificate")
-    lx.add_argument("certificate")
-    lx.add_argument("-o", "--output", default=None, help="default: CERT.tex")
+    lx.add_argument("certificate", help="a certificate file")
+    lx.add_argument("-o", "--output", default=None, help="the .tex file (default: CERT.tex)")
     lx.add_argument("--fragment", action="store_true", help="a body to \\input into a paper")
+    lx.add_argument("--system", default=None, metavar="SYSTEM.toml",
+                    help="the certificate's system file (default: the one it names, found relative to it)")
     lx.set_defaults(func=cmd_latex)
     pl = sub.add_parser("plot", help="zero level set, sets and closed-loop trajectories")
     pl.add_argument("certificate", help="a certificate, or a system file (no B: mean-network paths)")
-    pl.add_argument("--system", default=None)
-    pl.add_argument("-o", "--output", default=None, help="default: CERT.png")
+    pl.add_argument("--system", default=None, metavar="SYSTEM.toml",
+                    help="the certificate's system file (default: the one it names, found relative to it)")
+    pl.add_argument("-o", "--output", default=None, help="the PNG file (default: CERT.png)")
     pl.set_defaults(func=cmd_plot)
     bn = sub.add_parser("bench", help="generate and check the bundled benchmarks; tables")
-    bn.add_argument("names", nargs="*", help="benchmark names (default: all 13, the 12 benchmarks and the bicycle variant)")
-    bn.add_argument("--out", default="certificates", help="folder for certificates and tables")
-    bn.add_argument("--no-readme", action="store_true", help="do not update README.md")
-    bn.add_argument("--jobs", type=int, default=1, help="benchmarks run at the same time")
+    bn.add_argument("names", nargs="*", help="benchmark names (default: every system file of --examples; "
+                    "in this repository the 12 benchmarks and the bicycle variant)")
+    bn.add_argument("--examples", default=None, metavar="DIR",
+                    help="folder of the system files: NAME.toml there or in its benchmarks/ or variants/ "
+                         "(default: ./examples)")
+    bn.add_argument("--out", default=None, metavar="DIR", help="folder for the certificates (default: ./certificates)")
+    bn.add_argument("--results", default=None, metavar="DIR",
+                    help="folder for the tables and timings (default: ./docs/results when --out is the default "
+                         "and ./docs exists, else the --out folder)")
+    bn.add_argument("--readme", default=None, metavar="FILE",
+                    help="README whose bench table is replaced (default: ./README.md if it has the table's markers)")
+    bn.add_argument("--no-readme", action="store_true", help="do not update any README")
+    bn.add_argument("--jobs", type=int, default=1, help="benchmarks run at the same time (default 1)")
     bn.add_argument("--phase1", action="store_true",
                     help="only phase 1 (the SOS route); certificates in OUT/phase1/")
     bn.add_argument("--intervals", action="store_true",
@@ -310,20 +341,20 @@ def build_parser() -> argparse.ArgumentParser:
     bn.set_defaults(func=cmd_bench)
     rf = sub.add_parser("refute", help="a checked counterexample: constant weights in W(R) whose "
                         "closed loop from Theta reaches X_u (validated enclosure)")
-    rf.add_argument("system")
+    rf.add_argument("system", help="the system file (TOML)")
     rf.add_argument("--radius", default="mean", metavar="R",
                     help="W(R) = mu +- R sigma: a number, 'paper' (the [paper] r_S) or 'mean' "
                          "(R = 0, the mean weights; default)")
-    rf.add_argument("-o", "--output", default=None, help="default: certificates/refutations/NAME.json")
-    rf.add_argument("--samples", type=int, default=100, help="sampled starts in Theta (plus corners)")
-    rf.add_argument("--time", type=float, default=10.0, help="simulated horizon of the search")
-    rf.add_argument("--order", type=int, default=16, help="Taylor order of the smooth steps")
-    rf.add_argument("--prec", type=int, default=128, help="arb precision in bits")
-    rf.add_argument("--seed", type=int, default=0)
+    rf.add_argument("-o", "--output", default=None, help="the refutation file (default: certificates/refutations/NAME.json)")
+    rf.add_argument("--samples", type=int, default=100, help="sampled starts in Theta, plus its corners (default 100)")
+    rf.add_argument("--time", type=float, default=10.0, help="simulated horizon of the search (default 10)")
+    rf.add_argument("--order", type=int, default=16, help="Taylor order of the smooth steps (default 16)")
+    rf.add_argument("--prec", type=int, default=128, help="arb precision in bits (default 128)")
+    rf.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
     rf.set_defaults(func=cmd_refute)
     f = sub.add_parser("falsify", help="simulate the mean network (or, with --radius, an "
                        "attacker steering the weights inside W(r)) from Theta, look for X_u")
-    f.add_argument("system")
+    f.add_argument("system", help="the system file (TOML)")
     f.add_argument("--radius", default=None, metavar="R",
                    help="attack with weights varying in time inside W(R) = mu +- R sigma; R a "
                         "number or 'paper' (the [paper] r_S of the system file)")
@@ -334,10 +365,20 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--search", action="store_true",
                    help="with --radius R: bisection on [0, R] for the smallest radius at which "
                         "the attack succeeds (an upper bound of the safe radii, float evidence)")
-    f.add_argument("--search-steps", type=int, default=8)
-    f.add_argument("--time", type=float, default=10.0)
-    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--search-steps", type=int, default=8, help="bisection steps of --search (default 8)")
+    f.add_argument("--time", type=float, default=10.0, help="simulated horizon in time units (default 10)")
+    f.add_argument("--seed", type=int, default=0, help="seed of the sampled starts and weights (default 0)")
     f.set_defaults(func=cmd_falsify)
+    it = sub.add_parser("import-torch", help="convert a PyTorch BNN (mean and std tensors, or a Pyro AutoNormal "
+                        "guide's parameters) to certsym's NPZ, bit for bit")
+    it.add_argument("model", help="a .pt file holding a state_dict (or a dict of tensors), loaded with "
+                    "torch.load(weights_only=True)")
+    it.add_argument("-o", "--output", required=True, help="the NPZ file to write")
+    it.add_argument("--layers", default=None, metavar="FIRST,SECOND",
+                    help="the prefixes of the hidden and the output layer (default: found from the keys and shapes)")
+    it.add_argument("--fixed", default=None, metavar="PREFIX",
+                    help="the prefix of a deterministic first layer (mW, mb), applied with a ReLU before the hidden layer")
+    it.set_defaults(func=cmd_import_torch)
     return ap
 
 

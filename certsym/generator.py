@@ -15,11 +15,13 @@ command line's defaults and may be None (no limit).
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import dataclass, replace
 from fractions import Fraction
 from pathlib import Path
 
-from certsym import checker
+from certsym import checker, progress
+from certsym.checker.network import decimal_down, mass_text
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.io.controller import BNN
@@ -29,6 +31,7 @@ from certsym.routes import network_route
 from certsym.routes.sos_route import certify_barrier
 
 ROUTES = ("best", "network", "sos")
+SKIP_GAIN = Fraction(1, 10**6)    # --route best: a later route is skipped when the mass found is within this of 1
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,7 @@ class Options:
     union_time: float | None = 120.0    # the union (or sampled) boxes, seconds
     delta: str = "1/2"
     samples: int = 200
+    keep_uniform: bool = False          # the first box is S = mu +- r sigma (its own cover), never a shaped box
     phase2_time: float | None = 180.0   # the first weight box of each candidate, seconds
     network_time: float | None = 180.0  # the network route's phase 1, seconds
     improve_time: float | None = 240.0  # the network route's radius rounds, seconds
@@ -99,49 +103,63 @@ def extend(cert: dict, system: System, bnn: BNN, opts: Options, log=log_stderr) 
 def weights(cert: dict, system: System, bnn: BNN, opts: Options, log=log_stderr) -> dict:
     """Phase 2 on a phase-1 certificate: the first box, then opts.weight_set's boxes."""
     log(f"certsym weights {system.name}: target {opts.target}, {bnn.n_bayes} Bayesian weights")
-    section, stats = certify_weights(cert, system, bnn, target=opts.target, log=log,
-                                     max_boxes=opts.max_boxes, time_budget=opts.phase2_time)
+    section, stats = certify_weights(cert, system, bnn, target=opts.target, log=log, max_boxes=opts.max_boxes,
+                                     time_budget=opts.phase2_time, keep_uniform=opts.keep_uniform)
     cert = {**cert, "weights": section}
     cert["meta"] = {**cert.get("meta", {}), "phase2": stats}
     return extend(cert, system, bnn, opts, log)
 
 
-def _network(system: System, bnn: BNN, opts: Options, log) -> dict:
+def _network(system: System, bnn: BNN, opts: Options, log, beat=None) -> dict:
     deg = opts.deg_b if opts.deg_b is not None else 4
     log(f"certsym generate {system.name}: network route, deg B = {deg}")
     return network_route.certify(system, bnn, deg_B=deg, taylor_degree=opts.taylor_degree,
                                  seed=opts.seed, log=log, max_boxes=opts.max_boxes,
                                  time_budget=opts.network_time, improve_budget=opts.improve_time,
-                                 phase2_time=opts.phase2_time)
+                                 phase2_time=opts.phase2_time, keep_uniform=opts.keep_uniform)
 
 
-def _sos(system: System, bnn: BNN, opts: Options, log) -> dict:
+def _sos(system: System, bnn: BNN, opts: Options, log, beat=None) -> dict:
     deg_p, deg_b = _degrees(system, opts)
     log(f"certsym generate {system.name}: sos route, deg p = {deg_p}, deg B = {deg_b}")
     cert = certify_barrier(system, bnn, deg_p=deg_p, deg_B=deg_b, fit=opts.fit,
                            taylor_degree=opts.taylor_degree, seed=opts.seed, log=log,
                            deg_B_max=opts.deg_b_max or max(deg_b, 4), search_time=opts.search_time)
     cert["meta"]["route"] = "sos"
-    section, stats = certify_weights(cert, system, bnn, target=opts.target, log=log,
-                                     max_boxes=opts.max_boxes, time_budget=opts.phase2_time)
+    section, stats = certify_weights(cert, system, bnn, target=opts.target, log=log, max_boxes=opts.max_boxes,
+                                     time_budget=opts.phase2_time, keep_uniform=opts.keep_uniform, beat=beat)
     cert["weights"] = section
     cert["meta"]["phase2"] = stats
     return cert
 
 
+def _mass(cert: dict) -> Fraction:
+    return Fraction(cert["weights"]["mass_lower_bound"])
+
+
 def both(system: System, bnn: BNN, opts: Options, log=log_stderr) -> dict:
     """Both phases by opts.route (`best` keeps the larger mass), then opts.weight_set's boxes.
-    NotCertified lists every route's failure."""
+    With `best`, a route that cannot beat the mass found before stops: it is skipped when that
+    mass is within SKIP_GAIN of 1, and the sos route's bisection stops once its S cannot beat it
+    (find_radius). A summary line per route. NotCertified lists every route's failure."""
     if opts.route not in ROUTES:
         raise CertsymError(f"unknown route {opts.route!r} ({', '.join(ROUTES)})")
     results, failures = [], []
     for name, route in (("network", _network), ("sos", _sos)):
-        if opts.route in (name, "best"):
-            try:
-                results.append(route(system, bnn, opts, log))
-            except NotCertified as exc:
-                failures.append(f"{name} route: {exc}")
-                log(f"  {name} route failed: {exc}")
+        if opts.route not in (name, "best"):
+            continue
+        beat = max(map(_mass, results), default=None)
+        if beat is not None and 1 - beat <= SKIP_GAIN:
+            log(f"  {name} route skipped: the mass found, >= {mass_text(beat)}, leaves at most "
+                f"{float(1 - beat):.2g} to gain")
+            continue
+        t0 = time.time()
+        try:
+            results.append(route(system, bnn, opts, log, beat=beat))
+            log(f"  {name} route: {summary(results[-1])} ({time.time() - t0:.0f} s)")
+        except NotCertified as exc:
+            failures.append(f"{name} route: {exc}")
+            log(f"  {name} route: not certified ({time.time() - t0:.0f} s): {exc}")
     if not results:
         raise NotCertified("; ".join(failures))
     cert = max(results, key=lambda c: Fraction(c["weights"]["mass_lower_bound"]))
@@ -151,9 +169,37 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr) -> dict:
     return cert
 
 
+def summary(cert: dict) -> str:
+    """The uniform box S, the first box and the union W of a certificate, masses rounded down."""
+    w, p2 = cert["weights"], cert.get("meta", {}).get("phase2", {})
+    box = w["boxes"][0]
+    exact = lambda key, fl: Fraction(p2[key]) if p2.get(key) is not None else (  # noqa: E731
+        None if p2.get(fl) is None else Fraction(p2[fl]))
+    r, m_S, m_1 = exact("uniform_r", "uniform_r_float"), exact("mass_uniform_S", None), exact("mass_first_box", None)
+    parts = []
+    if r is not None:
+        parts.append(f"S = mu +- {decimal_down(r, 4)} sigma verified"
+                     + ("" if m_S is None else f" (mass >= {mass_text(m_S)})"))
+    if "inner_radius" in box:
+        parts.append(f"first box shaped, containing mu +- {decimal_down(Fraction(box['inner_radius']), 4)} sigma"
+                     + ("" if m_1 is None else f" (mass >= {mass_text(m_1)})"))
+    else:
+        parts.append("first box S itself" + (" (--keep-uniform; the shaped box would have mass >= "
+                                             f"{mass_text(Fraction(p2['mass_shaped_not_kept']))})"
+                                             if p2.get("mass_shaped_not_kept") else ""))
+    parts.append(f"W: {len(w['boxes'])} box{'es' if len(w['boxes']) > 1 else ''}, mass >= "
+                 f"{mass_text(Fraction(w['mass_lower_bound']))}")
+    return "; ".join(parts)
+
+
+def _check_progress(done: int, total: int, what: str) -> None:
+    progress.detail(f"{what}: {done} of {total} leaves")
+
+
 def check(cert: dict, system: System) -> dict:
     """The independent checker's verdict against the system file; NotCertified on REJECT."""
-    verdict = checker.check_certificate(cert, str(system.source_path))
+    progress.phase("the independent check")
+    verdict = checker.check_certificate(cert, str(system.source_path), progress=_check_progress)
     if verdict["verdict"] != "ACCEPT":
         raise NotCertified(f"{system.name}: the certificate fails its own check "
                            f"({'; '.join(verdict['reasons'][:3])}); nothing written")

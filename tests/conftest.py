@@ -62,3 +62,38 @@ def phase1_copy(lds_phase1):
     """(system, bnn, a deep copy of the phase-1 certificate)."""
     system, bnn, cert, _ = lds_phase1
     return system, bnn, copy.deepcopy(cert)
+
+
+TINY_TOML = '''name = "tiny"
+title = "Tiny"
+states = ["x"]
+control = "u"
+
+[dynamics]
+x = "-x + u"
+
+[domain]
+box = [[-2, 2]]
+
+[initial]
+box = [[-0.5, 0.5]]
+
+[[unsafe]]
+outside_box = [[-1.5, 1.5]]
+
+[controller]
+weights = "tiny.npz"
+'''
+
+
+def write_tiny(folder: Path) -> Path:
+    """A 1-D system (x' = -x + u, a 4-unit network with its last layer Bayesian) whose whole
+    `certsym generate` takes a few seconds; returns the TOML's path."""
+    import numpy as np
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    np.savez(folder / "tiny.npz", mW_0=rng.normal(size=(1, 4)).astype(np.float32), mb_0=np.zeros(4, np.float32),
+             mW_1=(0.1 * rng.normal(size=(4, 1))).astype(np.float32), mb_1=np.zeros(1, np.float32),
+             dW_1=np.full((4, 1), 0.05, np.float32), db_1=np.full(1, 0.05, np.float32))
+    (folder / "tiny.toml").write_text(TINY_TOML)
+    return folder / "tiny.toml"

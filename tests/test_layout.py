@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "certsym"
 CHECKER_LIBS = {"sympy", "mpmath", "flint", "numpy"}
 LAZY_OK = {"torch", "matplotlib"}            # optional heavy libraries, imported where used
-GENERATOR = ("certsym.errors", "certsym.version", "certsym.lazy", "certsym.generator", "certsym.io",
+GENERATOR = ("certsym.errors", "certsym.version", "certsym.lazy", "certsym.progress", "certsym.generator", "certsym.io",
              "certsym.poly", "certsym.phase1", "certsym.phase2", "certsym.routes")
 
 

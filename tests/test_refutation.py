@@ -301,8 +301,9 @@ def test_refutation_checker_imports():
     assert verdict.refutation is refutation
 
 
-def test_bench_table_links_refutations():
+def test_bench_table_links_refutations(monkeypatch):
     from certsym.tools import bench
+    monkeypatch.chdir(ROOT)
     rows = [{"name": "collision_avoidance", "title": "Collision avoid.", "status": "not certified",
              "reason": "certsym: not certified: no barrier", "paper": {"r_S": 3.4}},
             {"name": "lalo20", "title": "LALO20", "status": "not certified", "reason": "x",

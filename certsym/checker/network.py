@@ -131,7 +131,7 @@ def mass_text(q: Fraction) -> str:
     1e-4 of 1, "1 - d" with d = 1 - q rounded up to 2 significant digits."""
     if 0 < 1 - q < Fraction(1, 10**4):
         d = decimal.Context(prec=2, rounding=decimal.ROUND_CEILING).divide((1 - q).numerator, (1 - q).denominator)
-        return f"1 - {d:.1e}"
+        return f"1 - {d.normalize():e}"
     return decimal_down(q, 6)
 
 

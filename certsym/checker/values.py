@@ -136,8 +136,6 @@ class _Builder:
 
     def __init__(self, text: str, tree, symbols: dict, what: str):
         self.text, self.symbols, self.what, self.terms = text, symbols, what, 0
-        names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
-        self.atoms = len(names) + sum(isinstance(n, (ast.Call, ast.BinOp)) for n in ast.walk(tree))
 
     def fail(self, why: str):
         raise Malformed(f"{self.what}: {why}")
@@ -198,7 +196,7 @@ class _Builder:
             if isinstance(node.op, (ast.Add, ast.Sub)):
                 est = (ta + tb, max(da, db), max(ba, bb) + 1)
             elif isinstance(node.op, ast.Mult):
-                est = (min(ta * tb, self.monomials(da + db)), da + db, ba + bb + log2_ceil(min(ta, tb)))
+                est = (ta * tb, da + db, ba + bb + log2_ceil(min(ta, tb)))
             elif b.is_Rational:
                 est = (ta, da, ba + bb)
             else:                    # a / b: b's expansion is a factor of its own
@@ -209,14 +207,16 @@ class _Builder:
             if abs(q) > MAX_EXPONENT:
                 self.fail(f"exponent {q} too large")
             a, (ta, da, ba) = self.build(node.left)
-            k = abs(q.numerator) // q.denominator
-            terms = 1 if ta == 1 else min(comb_capped(ta + k - 1, k, MAX_EXPANDED_TERMS), self.monomials(da * k))
+            k = abs(q.numerator) // q.denominator       # the integer part of |q|
+            terms = 1 if ta == 1 else comb_capped(ta + k - 1, k, MAX_EXPANDED_TERMS)
             est = (terms, da * k, ba * k + k * log2_ceil(ta))
             self.count(est)
             if q.denominator != 1 and a.is_Rational and bits(Fraction(int(a.p), int(a.q))) > MAX_ROOT_BITS:
                 self.fail(f"the root of a number of over {MAX_ROOT_BITS} bits")
-            if q < 0 or q.denominator != 1:   # a factor of its own after expansion
+            if q < 0:                          # 1 / (the expanded power): a factor of its own
                 est = (1, 1, 0)
+            elif q.denominator != 1:           # the expanded a^k times a root of a
+                est = (terms, da * k + 1, est[2])
             out = a ** sympy.Rational(q.numerator, q.denominator), est
         elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in FUNCS
               and len(node.args) == 1 and not node.keywords):
@@ -230,10 +230,6 @@ class _Builder:
             self.fail(f"unsupported syntax {shown(ast.dump(node)[:60])}")
         self.count(out[1])
         return out
-
-    def monomials(self, degree: int) -> int:
-        """Monomials of total degree <= degree in the expression's atoms."""
-        return comb_capped(self.atoms + degree, min(self.atoms, degree), MAX_EXPANDED_TERMS)
 
     def count(self, est) -> None:
         terms, degree, b = est

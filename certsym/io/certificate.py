@@ -12,6 +12,7 @@ import tempfile
 from pathlib import Path
 
 from certsym.errors import CertsymError
+from certsym.io.controller import file_sha256
 
 FORMAT = "certsym-certificate"
 SCHEMA_VERSION = 2          # 2 = 1 + barrier.level_set ("sos" or "cover"); 1 is still read
@@ -39,15 +40,30 @@ def validate_exact(obj, where: str = "certificate") -> None:
             validate_exact(v, f"{where}[{i}]")
 
 
+def umask() -> int:
+    """The process's umask (read by setting it and setting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_text(path, text: str) -> None:
-    """Write via a temporary file in the same folder and rename: never a half-written file."""
+    """Write via a temporary file in the same folder and rename: never a half-written file.
+    The file gets the mode a plain open() would give it (0666 less the umask: usually 0644;
+    mkstemp alone creates 0600)."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path, data: bytes) -> None:
+    """atomic_write_text for bytes."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
+            os.fchmod(fh.fileno(), 0o666 & ~umask())
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -64,7 +80,58 @@ def dump(cert: dict) -> str:
 
 
 def write(cert: dict, path) -> None:
-    atomic_write_text(path, dump(cert))
+    """The certificate (or refutation) as JSON at path, atomically; meta.system_file, an
+    absolute path in memory, is written relative to the file's own folder."""
+    atomic_write_text(path, dump(relative_system_file(cert, path)))
+
+
+def relative_system_file(doc: dict, path) -> dict:
+    """doc with meta.system_file relative to the folder of path (when it is absolute), and
+    meta.system_file_base = "certificate" saying so."""
+    meta = doc.get("meta")
+    name = meta.get("system_file") if isinstance(meta, dict) else None
+    if not name or not Path(name).is_absolute():
+        return doc
+    rel = os.path.relpath(name, Path(path).resolve().parent)
+    return {**doc, "meta": {**meta, "system_file": rel, "system_file_base": "certificate"}}
+
+
+def resolve_system_file(doc: dict, doc_path=None) -> Path | None:
+    """The system file a certificate or refutation names (meta.system_file): relative to the
+    file's own folder (certificates since issue 9 say so in meta.system_file_base), else to one
+    of the folders above it or to the working directory (older certificates named it relative
+    to the project root); of the candidates that exist, the one whose sha256 is the recorded
+    one. None if none exists."""
+    meta = doc.get("meta") if isinstance(doc.get("meta"), dict) else {}
+    name = meta.get("system_file")
+    if not isinstance(name, str) or not name:
+        return None
+    p = Path(name)
+    if p.is_absolute():
+        candidates = [p]
+    else:
+        bases = []
+        if doc_path is not None:
+            here = Path(doc_path).resolve().parent
+            bases += [here, *here.parents]
+        candidates = [b / p for b in bases + [Path.cwd()]]
+    found = [c for c in candidates if c.is_file()]
+    system = doc.get("barrier", {}).get("system", doc.get("system", {})) if isinstance(doc, dict) else {}
+    want = system.get("sha256", {}).get("system") if isinstance(system, dict) else None
+    for c in found:
+        if file_sha256(c) == want:
+            return c.resolve()
+    return found[0].resolve() if found else None
+
+
+def project_path(path) -> str:
+    """A path as printed in documents: relative to the working directory when inside it (the
+    project), else the file name alone (never an absolute local path)."""
+    p = Path(path).resolve()
+    try:
+        return p.relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return p.name
 
 
 def parse_file(path, kind: str, parse, errors: tuple, bad: str):

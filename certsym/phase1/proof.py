@@ -18,6 +18,7 @@ import cvxpy as cp
 import numpy as np
 from tqdm import tqdm
 
+from certsym import progress
 from certsym.errors import CertsymError
 from certsym.phase1 import exact as X
 from certsym.phase1.sos_program import FixedPoly, LinPoly, SOSProgram, encode_monomials, solve
@@ -44,6 +45,7 @@ def _floats_of(fixed_poly) -> FixedPoly:
 
 def prove_sos(target, ineqs, eqs, D: int, n: int, what: str) -> ExactSOS:
     """Exact SOS identity for `target` with the given constraints, or CertsymError."""
+    progress.detail(what)
     prog = SOSProgram(n)
     sblock, sl = prog.scalar()
     s = sblock.var[0]
@@ -159,6 +161,7 @@ def barrier_section(system, prob, p, gamma_q, B_x, claims) -> dict:
 def prove_set_claims(prob, B_y, log) -> list[dict]:
     """B >= eps on Theta and B <= -eps on every unsafe piece, exactly. A claim that fails
     at the degree of B is retried once with multipliers of two degrees more."""
+    progress.phase("exact set claims (Theta, X_u)")
     n = prob.n
     D_set = even_ceil(prob.deg_B)
     eps = P.fmpq_of(MARGIN)
@@ -238,6 +241,7 @@ def prove_claims(prob, D_lie: int, B_y, gamma_q, log) -> list[dict]:
     grads = [B_y.derivative(i) for i in range(n)]
     # with gamma = 0 the vertices e = -gamma and e = +gamma coincide: one claim each
     vertices = [v for v in prob.vertices if gamma_q != 0 or v.e_sign == 1]
+    progress.phase(f"exact Lie claims ({len(vertices)})")
     for k, v in enumerate(tqdm(vertices, desc="exact Lie claims", unit="claim",
                                leave=False, disable=None)):
         L = P.context(n).from_dict({})

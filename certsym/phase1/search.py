@@ -29,6 +29,7 @@ import time
 import cvxpy as cp
 import numpy as np
 
+from certsym import progress
 from certsym.errors import NotCertified
 from certsym.phase1.problem import BarrierProblem, Vertex
 from certsym.phase1.sos_program import FixedPoly, LinPoly, SOSProgram, encode_monomials, solve
@@ -152,6 +153,7 @@ class Search:
         base = prog.problem(cp.Maximize(t))
         problem = cp.Problem(base.objective, base.constraints + extra)
         self.solves += 1
+        progress.detail(f"SOS solve {self.solves} (B step, gamma {gamma:.4g})")
         if not solve(problem, "B step", accept_inaccurate=True):
             return None, -np.inf, -np.inf
         B = {e: float(c) for e, c in zip(self.B_basis, b.value)}
@@ -210,6 +212,7 @@ class Search:
         base_problem = prog.problem(objective)
         problem = cp.Problem(objective, base_problem.constraints + extra)
         self.solves += 1
+        progress.detail(f"SOS solve {self.solves} (lambda step)")
         if not solve(problem, "lambda step", accept_inaccurate=True):
             return None, None, -np.inf
         lambdas = [FixedPoly(lam_codes.copy(), np.array(bl.var.value, float)) for bl in lam_blocks]
@@ -224,6 +227,7 @@ class Search:
         up, the search stops with what it has (a feasible B at gamma = 0 is still required).
         """
         t_start = time.time()
+        progress.phase(f"SOS search for B (deg {self.prob.deg_B}) and gamma")
         over = lambda: time_budget is not None and time.time() - t_start > time_budget  # noqa: E731
         best = None
         for c0 in (-1.0, -0.1, 0.0, 0.1):

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from certsym import progress
 from certsym.errors import CertsymError
 from certsym.phase2.intervals import float_down, float_up
 from certsym.phase2.leaf_tests import LeafTests
@@ -43,6 +44,7 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     level = []
     while lo.shape[0]:
         total += lo.shape[0]
+        progress.detail(f"cover level {depth}: {total} boxes tested, {lo.shape[0]} to test")
         code = tests.classify(bnn, W, lo, hi)
         done = code != 0
         level.append((lo[code == 3] + hi[code == 3]) / 2)

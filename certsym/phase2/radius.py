@@ -4,12 +4,15 @@ larger)."""
 
 from __future__ import annotations
 
+import math
 import time
 from fractions import Fraction
 
 import numpy as np
 from tqdm import tqdm
 
+from certsym import progress
+from certsym.checker.network import mass_text
 from certsym.errors import NotCertified
 from certsym.phase2.cover import build_cover
 from certsym.phase2.mass import box_mass_lower
@@ -17,13 +20,16 @@ from certsym.phase2.network_bounds import weight_box
 
 
 def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
-                max_boxes: int = 200_000, deadline: float | None = None, feedback=None):
+                max_boxes: int = 200_000, deadline: float | None = None, feedback=None, beat=None):
     """Largest r (bisection) for which the box mu +- r sigma verifies; returns (r, cover).
     Past the deadline (time.time() value) the bisection stops with the best r so far.
     `feedback` (a dict), if given, receives the open leaves of the smallest radius that
-    failed ("r_fail", "open_boxes"): counterexamples for a better barrier."""
+    failed ("r_fail", "open_boxes"): counterexamples for a better barrier. With `beat` (a
+    mass found before, --route best), NotCertified as soon as a radius fails whose box has no
+    more mass than beat: no S of this bisection can beat it."""
     best = None
     t0 = time.time()
+    progress.phase("first weight box: r = 0 (the mean weights)")
     W = weight_box(bnn, Fraction(0))
     cover = build_cover(tests, bnn, W, root, max_boxes)
     if not cover.complete:
@@ -31,12 +37,13 @@ def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
                            "the zero level set of B; B is not a barrier for this network")
     best = (Fraction(0), cover)
     lo, hi = 0.0, r_max
-    for _ in tqdm(range(steps), desc="weight-box radius", unit="step", leave=False, disable=None):
+    for step in tqdm(range(steps), desc="weight-box radius", unit="step", leave=False, disable=None):
         if deadline is not None and time.time() > deadline:
             log("  time budget reached: keeping the best verified radius")
             break
         mid = (lo + hi) / 2
         r = Fraction(round(mid * 1024), 1024)
+        progress.phase(f"first weight box: r = {float(r):.4g} (bisection step {step + 1} of {steps})")
         cover = build_cover(tests, bnn, weight_box(bnn, r), root, max_boxes)
         log(f"  r = {float(r):.4f}: {'verified' if cover.complete else 'open'} "
             f"({cover.leaves} leaves, {time.time() - t0:.1f} s)")
@@ -47,6 +54,10 @@ def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
             hi = mid
             if feedback is not None:
                 feedback.update(r_fail=r, open_boxes=cover.open_boxes)
+            if beat is not None and math.erf(float(r) / math.sqrt(2)) ** bnn.n_bayes <= beat:
+                raise NotCertified(f"stopped: r = {float(r):.4g} fails, and S = mu +- r sigma has mass at most "
+                                   f"{math.erf(float(r) / math.sqrt(2)) ** bnn.n_bayes:.6g}, not above the "
+                                   f"{mass_text(beat)} found before")
     return best
 
 
@@ -95,6 +106,7 @@ def _shape_family(tests, bnn, root, g, floor, log, max_boxes, deadline, steps):
         if deadline is not None and time.time() > deadline:
             break
         mid = (lo_k + hi_k) / 2
+        progress.phase(f"shaped box: K = e^{mid:.2f} (floor {floor:.3g})")
         radii = shaped_radii(g, float(np.exp(mid)), floor)
         rq = [Fraction(int(float(v) * 1024), 1024) for v in radii]
         lo_v = [m - r * s for m, r, s in zip(mu, rq, sd)]
@@ -103,7 +115,7 @@ def _shape_family(tests, bnn, root, g, floor, log, max_boxes, deadline, steps):
         cover = build_cover(tests, bnn, W, root, max_boxes)
         if cover.complete:
             mass = box_mass_lower(lo_v, hi_v, mu, sd)
-            log(f"  shaped box K = e^{mid:.2f} (floor {floor:.3g}): verified, mass >= {float(mass):.4g}")
+            log(f"  shaped box K = e^{mid:.2f} (floor {floor:.3g}): verified, mass >= {mass_text(mass)}")
             if best is None or mass > best[2]:
                 best = (W, cover, mass, min(rq))
             lo_k = mid

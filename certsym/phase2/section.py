@@ -9,6 +9,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from certsym.checker.network import decimal_down, mass_text
 from certsym.errors import CertsymError, NotCertified
 from certsym.phase2 import unions
 from certsym.phase2.cover import Cover, build_cover, cover_root, encode_cover
@@ -31,11 +32,13 @@ def network_json(bnn) -> dict:
 def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=print,
                     max_boxes: int = 200_000, r_max: float = 8.0,
                     time_budget: float | None = None, shape: bool = True, feedback=None,
-                    weight_set: str = "box", **set_options) -> dict:
+                    weight_set: str = "box", keep_uniform: bool = False, beat=None, **set_options) -> dict:
     """Phase 2 on a phase-1 certificate: the largest verified box S = mu +- r sigma, the
-    shaped box around it when that has more mass, and with weight_set "union" or "sampled"
-    more disjoint boxes (extend_weights). time_budget: seconds (None: no limit; the bisection's
-    and the shaping's step counts stop them). Returns (section, stats)."""
+    shaped box around it when that has more mass (unless keep_uniform: S stays the first box,
+    with its own cover, and the shaped box's mass is only reported), and with weight_set
+    "union" or "sampled" more disjoint boxes (extend_weights). time_budget: seconds (None: no
+    limit; the bisection's and the shaping's step counts stop them). beat: a mass found before
+    (the bisection stops when S cannot beat it, find_radius). Returns (section, stats)."""
     if weight_set not in WEIGHT_SETS:
         raise CertsymError(f"unknown weight set {weight_set!r} ({', '.join(WEIGHT_SETS)})")
     if target not in ("state-wise", "tube"):
@@ -47,15 +50,19 @@ def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=pri
     tests = leaf_tests_for(cert, system, target)
     root = cover_root(system)
     r, cover = find_radius(tests, bnn, root, log, r_max=r_max, max_boxes=max_boxes,
-                           deadline=deadline, feedback=feedback)
+                           deadline=deadline, feedback=feedback, beat=beat)
     W = weight_box(bnn, r)
-    mass = radius_mass_lower(r, bnn.n_bayes)
+    mass = mass_S = radius_mass_lower(r, bnn.n_bayes)
     box = {"radius": _q(r)}
-    shaped = None
+    shaped, unused = None, None
     if (shape and (deadline is None or time.time() < deadline) and cover.level_points is not None
             and len(cover.level_points)):
         shaped = shape_box(tests, bnn, root, r, cover.level_points, log, max_boxes, deadline=deadline)
-    if shaped is not None and shaped[2] > mass:
+    if shaped is not None and shaped[2] > mass and keep_uniform:
+        unused = shaped[2]
+        log(f"  --keep-uniform: the first box stays S = mu +- {decimal_down(r, 4)} sigma (mass >= {mass_text(mass)}); "
+            f"the shaped box, not kept, has mass >= {mass_text(unused)}")
+    elif shaped is not None and shaped[2] > mass:
         W, cover, mass, r_inner = shaped
         box = {"inner_radius": _q(r_inner)}
     claimed = short_lower(mass)
@@ -70,7 +77,9 @@ def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=pri
     stats = {"target": target, "mass_float": float(claimed),
              "box_radius_float": float(Fraction(box.get("radius", box.get("inner_radius")))),
              "shaped": "inner_radius" in box, "uniform_r_float": float(r),
-             "mass_uniform_S_float": float(short_lower(radius_mass_lower(r, bnn.n_bayes))),
+             "mass_uniform_S_float": float(short_lower(mass_S)),
+             "uniform_r": _q(r), "mass_uniform_S": _q(short_lower(mass_S)), "mass_first_box": _q(claimed),
+             "keep_uniform": keep_uniform, "mass_shaped_not_kept": None if unused is None else _q(short_lower(unused)),
              "weight_set": "box", "boxes": 1, "mass_core_float": float(claimed),
              **_leaf_stats(section), "time_phase2_s": round(time.time() - t0, 2)}
     if weight_set != "box":

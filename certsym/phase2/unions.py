@@ -29,6 +29,7 @@ import numpy as np
 
 from tqdm import tqdm
 
+from certsym import progress
 from certsym.phase2.cover import build_cover
 from certsym.phase2.network_bounds import weight_box
 
@@ -108,6 +109,7 @@ def grow_union(tests, bnn, root, core, sens, log, max_boxes: int, deadline: floa
         if neg == math.inf:
             continue
         tested += 1
+        progress.phase(f"union (branch and bound): {len(kept)} boxes kept of {tested} tested, {leaves} leaves")
         cover = _verify(tests, bnn, root, lo, hi, max_boxes)
         if cover is not None and leaves + cover.leaves <= leaf_budget:
             kept.append((lo, hi, cover))
@@ -154,6 +156,7 @@ def sampled_boxes(tests, bnn, root, delta: Fraction, count: int, rng, log, max_b
         hi = [c + delta * s for c, s in zip(centre, sd)]
         if not _disjoint(lo, hi, kept + avoid):
             continue
+        progress.phase(f"sampled boxes: {len(kept)} kept")
         cover = _verify(tests, bnn, root, lo, hi, max_boxes)
         if cover is not None and leaves + cover.leaves <= leaf_budget:
             kept.append((lo, hi, cover))

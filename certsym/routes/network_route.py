@@ -25,6 +25,7 @@ from scipy.optimize import linprog
 
 from tqdm import tqdm
 
+from certsym import progress
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.io.system import System, dynamics_function, sample_region
@@ -171,6 +172,7 @@ class NetworkBarrierLP:
         bprev = bprev / c0 if c0 > 0 else bprev
         t = -np.inf
         for k in range(rounds):
+            progress.detail(f"trust-region LP at r = {r:.3f}, round {k + 1} of {rounds}")
             lie = np.vstack([self.samples.lie, self.zero_set_points(bprev)])
             ulo, uhi = network_range(self.bnn, W, lie, lie)
             M, G = self.features(lie)
@@ -202,6 +204,7 @@ class NetworkBarrierLP:
         return dict(zip(self.basis, bprev)), t
 
     def solve(self, r: float, lam: float, extra_lie=None):
+        progress.detail(f"LP at r = {r:.3f}, lambda = {lam:g}")
         lie = self.samples.lie if extra_lie is None else np.vstack([self.samples.lie, extra_lie])
         W = weight_box(self.bnn, Fraction(r).limit_denominator(2 ** 20))
         ulo, uhi = network_range(self.bnn, W, lie, lie)
@@ -245,8 +248,10 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
     late = lambda: deadline is not None and time.time() > deadline
     rng = np.random.default_rng(seed)
     n_lie = n_lie or {1: 2000, 2: 8000, 3: 20000, 4: 30000}.get(system.n, 40000)
+    progress.phase(f"network route: sampling the Lie region, Theta and X_u ({n_lie} states)")
     samples = Samples(system, rng, n_lie)
     lp = NetworkBarrierLP(system, bnn, deg_B, samples)
+    progress.phase("network route: the sampled LP for B (bisection on r)")
     results = []
     scored = []
     for lam in lambdas:
@@ -309,7 +314,7 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
 def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: int = 0,
             log=print, max_boxes: int = 200_000, cegis_rounds: int = 4, t_min: float = 1e-4,
             time_budget: float | None = None, improve_budget: float | None = None,
-            improve_rounds: int = 6, phase2_time: float | None = None):
+            improve_rounds: int = 6, phase2_time: float | None = None, keep_uniform: bool = False):
     """The whole network route: LP hint, exact Theta/X_u claims, rigorous cover. Time limits in
     seconds: time_budget (phase 1), improve_budget (radius rounds), phase2_time (each phase 2).
 
@@ -338,6 +343,8 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     for r_lp, lam, B_num in _spread(candidates):
         cert = None
         for round_ in range(cegis_rounds + 1):
+            progress.phase(f"network route: LP candidate r = {r_lp:.3f}, exact set claims and the cover at r = 0 "
+                           f"(round {round_ + 1})")
             if deadline is not None and time.time() > deadline:
                 failures.append(f"r = {r_lp:.3f}: time budget of {time_budget:.0f} s used up")
                 cert = None
@@ -374,7 +381,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         feedback = {}
         try:
             section, stats = certify_weights(cert, system, bnn, "state-wise", log=log, time_budget=phase2_time,
-                                                max_boxes=max_boxes, feedback=feedback)
+                                             max_boxes=max_boxes, feedback=feedback, keep_uniform=keep_uniform)
         except NotCertified as exc:
             failures.append(f"r = {r_lp:.3f}: {exc}")
             log(f"  LP candidate r = {r_lp:.3f}: cover failed ({exc})")
@@ -384,7 +391,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         return _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, log,
                             max_boxes, rng, t_min,
                             None if improve_budget is None else time.time() + improve_budget, improve_rounds,
-                            phase2_time)
+                            phase2_time, keep_uniform)
     raise NotCertified(f"{system.name}: network route failed for every LP candidate "
                        f"(deg B = {deg_B}): {failures[0] if failures else 'no candidate'}")
 
@@ -394,13 +401,14 @@ def _mass(cert) -> Fraction:
 
 
 def _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, log, max_boxes,
-                 rng, t_min, deadline, rounds, phase2_time=None):
+                 rng, t_min, deadline, rounds, phase2_time=None, keep_uniform=False):
     """Counterexample-guided growth of the verified radius: the cover's open leaves at the
     smallest radius that failed are states where B's condition fails for the network (or
     is not yet proved); they join the LP's samples and B is re-fitted (trust region) at the
     LP's radius, or halfway down to the verified one. Keeps the certificate of largest mass."""
     best = cert
     for k in range(rounds):
+        progress.phase(f"network route: radius round {k + 1} of {rounds}")
         boxes = feedback.get("open_boxes")
         r_ok = cert["meta"]["phase2"]["uniform_r_float"]
         if boxes is None or (deadline is not None and time.time() > deadline):
@@ -425,7 +433,7 @@ def _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, l
             cand["meta"]["time_phase1_s"] = cert["meta"]["time_phase1_s"]
             feedback = {}
             section, stats = certify_weights(cand, system, bnn, "state-wise", log=log, time_budget=phase2_time,
-                                                max_boxes=max_boxes, feedback=feedback)
+                                             max_boxes=max_boxes, feedback=feedback, keep_uniform=keep_uniform)
         except CertsymError as exc:
             log(f"  radius round {k + 1}: not certified ({exc})")
             break

@@ -4,11 +4,13 @@ next to the paper's figures (results JSON, markdown, and the README table)."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 
@@ -16,41 +18,82 @@ import numpy as np
 from mpmath import iv
 from tqdm import tqdm
 
+from certsym.checker.network import decimal_down, mass_text
 from certsym.errors import CertsymError
 from certsym.io import certificate
 from certsym.io.controller import BNN
 from certsym.io.system import load_system
 from certsym.phase2.network_bounds import network_range, weight_box
 
-ROOT = Path(__file__).resolve().parents[2]
-BENCH_DIR = ROOT / "examples" / "benchmarks"
-VARIANT_DIR = ROOT / "examples" / "variants"
-RESULTS_DIR = ROOT / "docs" / "results"      # tables and timings (certificates/ holds only certificates)
+README_BEGIN = "<!-- bench table begin -->"
+README_END = "<!-- bench table end -->"
+
 ORDER = ["unstable_lds", "unstable_lds_all", "pendulum", "pendulum_all", "collision_avoidance",
          "collision_avoidance_all", "dubins_car", "oscillator", "academic_3d",
          "bicycle_steering", "bicycle_steering_box", "chesi_4d", "lalo20"]
 
 
-def toml_path(name: str) -> Path:
-    """A bundled benchmark, or a documented variant (examples/variants); relative to the
-    project when run from it, so that certificates name portable system files."""
-    path = BENCH_DIR / f"{name}.toml"
-    path = path if path.exists() else VARIANT_DIR / f"{name}.toml"
-    try:
-        return path.relative_to(Path.cwd())
-    except ValueError:
-        return path
-README_BEGIN = "<!-- bench table begin -->"
-README_END = "<!-- bench table end -->"
+@dataclass(frozen=True)
+class Layout:
+    """Where bench reads and writes, all given or relative to the working directory (never
+    to the installed package): the system files, the certificates, the tables and timings,
+    and the README whose table is updated (None: none)."""
+    examples: Path
+    out: Path
+    results: Path
+    readme: Path | None
+
+    @classmethod
+    def make(cls, examples=None, out=None, results=None, readme=None, no_readme: bool = False) -> "Layout":
+        """Defaults: examples/ and certificates/ of the working directory; the tables in
+        docs/results/ when the certificates go to certificates/ beside a docs/ folder (this
+        repository), else beside the certificates; README.md of the working directory when it
+        has the bench table's markers."""
+        examples = Path(examples) if examples is not None else Path("examples")
+        if not examples.is_dir():
+            raise CertsymError(f"no folder of system files at {examples}: pass --examples DIR")
+        out = Path(out) if out is not None else Path("certificates")
+        if results is None:
+            results = Path("docs/results") if out == Path("certificates") and Path("docs").is_dir() else out
+        if no_readme:
+            readme = None
+        elif readme is None:
+            readme = Path("README.md") if Path("README.md").is_file() and README_BEGIN in Path("README.md").read_text() \
+                else None
+        return cls(examples, out, Path(results), None if readme is None else Path(readme))
+
+    def toml(self, name: str) -> Path:
+        """NAME.toml in the examples folder, or in its benchmarks/ or variants/ subfolder."""
+        for folder in (self.examples, self.examples / "benchmarks", self.examples / "variants"):
+            if (folder / f"{name}.toml").is_file():
+                return folder / f"{name}.toml"
+        return self.examples / f"{name}.toml"
+
+    def names(self) -> list[str]:
+        """The benchmarks in ORDER that exist, then every other system file, by name."""
+        found = {p.stem for folder in (self.examples, self.examples / "benchmarks", self.examples / "variants")
+                 for p in folder.glob("*.toml")}
+        return [n for n in ORDER if n in found] + sorted(found - set(ORDER))
+
+    def link(self, path: Path) -> str:
+        """A path as a link in the README (relative to its folder) or in the tables."""
+        base = self.readme.parent if self.readme is not None else Path(".")
+        return Path(os.path.relpath(path, base)).as_posix()
 
 
-def run_one(name: str, out_dir: Path, extra: list[str], log) -> dict:
+
+
+def run_one(name: str, layout: Layout, extra: list[str], log) -> dict:
     """Run `certsym generate` and `certsym check` in subprocesses (fresh memory, timing)."""
-    system = load_system(toml_path(name))
-    out = out_dir / f"{name}.json"
+    toml = layout.toml(name)
+    try:
+        system = load_system(toml)
+    except CertsymError as exc:
+        log(f"{name}: {exc}")
+        return {"name": name, "title": name, "paper": {}, "status": "not certified", "reason": f"error: {exc}"}
+    out = layout.out / f"{name}.json"
     t0 = time.time()
-    gen = subprocess.run([sys.executable, "-m", "certsym", "generate",
-                          str(toml_path(name)), "-o", str(out), *extra],
+    gen = subprocess.run([sys.executable, "-m", "certsym", "generate", str(toml), "-o", str(out), *extra],
                          capture_output=True, text=True)
     t_gen = time.time() - t0
     row = {"name": name, "title": system.title, "paper": system.paper, "time_generate_s": round(t_gen, 1)}
@@ -61,7 +104,7 @@ def run_one(name: str, out_dir: Path, extra: list[str], log) -> dict:
         return row
     t0 = time.time()
     chk = subprocess.run([sys.executable, "-m", "certsym", "check", "--json", str(out),
-                          "--system", str(toml_path(name))], capture_output=True, text=True)
+                          "--system", str(toml)], capture_output=True, text=True)
     row["time_check_s"] = round(time.time() - t0, 1)
     verdict = json.loads(chk.stdout) if chk.stdout.strip().startswith("{") else {"verdict": "REJECT"}
     cert = certificate.read(out)
@@ -79,7 +122,7 @@ def run_one(name: str, out_dir: Path, extra: list[str], log) -> dict:
         "boxes": len(w.get("boxes", [])) if w else None,
         "mass_core": meta.get("phase2", {}).get("mass_core_float"),
         "uniform_r": meta.get("phase2", {}).get("uniform_r_float"),
-        "uniform_mass": meta.get("phase2", {}).get("mass_uniform_S_float"),
+        "uniform_mass": meta.get("phase2", {}).get("mass_uniform_S") or meta.get("phase2", {}).get("mass_uniform_S_float"),
         "time_phase1_s": meta.get("time_phase1_s"),
         "time_phase2_s": meta.get("phase2", {}).get("time_phase2_s"),
     })
@@ -88,34 +131,30 @@ def run_one(name: str, out_dir: Path, extra: list[str], log) -> dict:
 
 
 def _f(q, digits=3):
-    if q is None:
-        return "-"
-    return f"{float(Fraction(q)):.{digits}g}"
+    """A radius or gamma (exact string or float), rounded down: the figures are lower bounds."""
+    return "-" if q is None else decimal_down(Fraction(q), digits)
 
 
 def _mass(q) -> str:
-    """A mass with its distance to 1 visible when it is close to 1."""
-    if q is None:
-        return "-"
-    v = float(Fraction(q))
-    return f"1 - {1 - v:.2g}" if 0.9999 < v < 1 else f"{v:.6g}"
+    """A mass rounded down, with its distance to 1 (rounded up) when it is close to 1."""
+    return "-" if q is None else mass_text(Fraction(q))
 
 
-def _g(v, digits=3):
-    return "-" if v is None else f"{v:.{digits}g}"
+_g = _f
 
 
-def refutation_link(name: str):
-    """(R, project-relative path) of the committed refutation certificates/refutations/NAME.json
-    (a checked counterexample to "W(R) is safe", `certsym refute`), or None."""
-    path = ROOT / "certificates" / "refutations" / f"{name}.json"
+def refutation_link(name: str, layout: Layout | None = None):
+    """(R, link) of the refutation OUT/refutations/NAME.json (a checked counterexample to
+    "W(R) is safe", `certsym refute`), or None."""
+    layout = layout or Layout(Path("examples"), Path("certificates"), Path("docs/results"), Path("README.md"))
+    path = layout.out / "refutations" / f"{name}.json"
     try:
-        return json.loads(path.read_text()).get("radius"), f"certificates/refutations/{name}.json"
+        return json.loads(path.read_text()).get("radius"), layout.link(path)
     except (OSError, ValueError):
         return None
 
 
-def markdown(rows: list[dict]) -> str:
+def markdown(rows: list[dict], layout: Layout | None = None) -> str:
     head = ("| benchmark | route | deg B | gamma | S = mu +- r sigma: r / mass | first box "
             "(S or shaped) | W: boxes / mass (proven) | paper r_S | paper P_S | paper P_SWB | "
             "Lechner r / P | leaves | phase 1 s | phase 2 s | check s |\n"
@@ -124,7 +163,7 @@ def markdown(rows: list[dict]) -> str:
     for r in rows:
         p = r.get("paper", {})
         lech = f"{p['lechner_r']} / {p['lechner_P']}" if "lechner_r" in p else "-"
-        ref = refutation_link(r["name"])
+        ref = refutation_link(r["name"], layout)
         r_S = p.get("r_S", "-")
         if ref is not None and ref[0] != "0":
             r_S = f"{r_S} ([refuted]({ref[1]}))"
@@ -137,7 +176,7 @@ def markdown(rows: list[dict]) -> str:
                          f"{lech} | | | | |")
             continue
         first = r.get("mass_core")
-        first = (f"{_g(first, 6)} (shaped)" if r.get("shaped") else "S") if first is not None else "-"
+        first = (f"{_mass(first)} (shaped)" if r.get("shaped") else "S") if first is not None else "-"
         lines.append(
             f"| {r['title']} | {r['route']} | {r['deg_B']} | {_f(r['gamma'])} | "
             f"{_g(r.get('uniform_r'))} / {_mass(r.get('uniform_mass'))} | {first} | "
@@ -148,56 +187,54 @@ def markdown(rows: list[dict]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
-def update_readme(table: str, readme: Path = ROOT / "README.md") -> None:
+def update_readme(table: str, readme: Path, begin: str = README_BEGIN, end: str = README_END) -> None:
+    """Replace the block between the markers of readme (or append it)."""
     text = readme.read_text()
-    block = f"{README_BEGIN}\n{table}{README_END}"
-    if README_BEGIN in text:
-        text = re.sub(re.escape(README_BEGIN) + ".*?" + re.escape(README_END), lambda m: block,
-                      text, flags=re.S)
+    block = f"{begin}\n{table}{end}"
+    if begin in text:
+        text = re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda m: block, text, flags=re.S)
     else:
         text += "\n" + block + "\n"
     certificate.atomic_write_text(readme, text)
 
 
-def main(names: list[str], out_dir: Path, extra: list[str], write_readme: bool, log=print,
-         jobs: int = 1) -> int:
-    """Run the named benchmarks (default all), `jobs` at a time. Rows of benchmarks not run
-    now are kept from the previous results file, so the tables stay complete."""
-    names = names or ORDER
-    unknown = [n for n in names if not toml_path(n).exists()]
+def main(names: list[str], layout: Layout, extra: list[str], log=print, jobs: int = 1) -> int:
+    """Run the named benchmarks (default all the examples), `jobs` at a time. Rows of
+    benchmarks not run now are kept from the previous results file, so the tables stay
+    complete. Writes only to layout.out, layout.results and layout.readme."""
+    everything = layout.names()
+    names = names or everything
+    unknown = [n for n in names if not layout.toml(n).exists()]
     if unknown:
-        raise CertsymError(f"unknown benchmark(s): {', '.join(unknown)}")
-    t0 = time.time()
+        raise CertsymError(f"unknown benchmark(s) {', '.join(unknown)}: no such file in {layout.examples}")
     with ThreadPoolExecutor(max(1, jobs)) as pool:
-        futures = [pool.submit(run_one, n, out_dir, extra, log) for n in names]
+        futures = [pool.submit(run_one, n, layout, extra, log) for n in names]
         rows = [f.result() for f in tqdm(futures, desc="benchmarks", unit="system", disable=None)]
-    total = time.time() - t0
-    results_dir = out_dir if out_dir.resolve() != (ROOT / "certificates").resolve() else RESULTS_DIR
-    previous = results_dir / "bench.json"
-    if previous.exists() and set(names) != set(ORDER):
+    previous = layout.results / "bench.json"
+    if previous.exists() and set(names) != set(everything):
         old = {r["name"]: r for r in json.loads(previous.read_text()).get("rows", [])}
         old.update({r["name"]: r for r in rows})
         rows = [old[n] for n in ORDER if n in old] + [r for n, r in old.items() if n not in ORDER]
     total = sum(r.get("time_generate_s", 0) + r.get("time_check_s", 0) for r in rows)
     results = {"rows": rows, "total_time_s": round(total, 1), "jobs": jobs}
-    certificate.atomic_write_text(results_dir / "bench.json", json.dumps(results, indent=1) + "\n")
-    table = markdown(rows)
-    certificate.atomic_write_text(results_dir / "bench.md", table + f"\nTotal time {total:.0f} s.\n")
+    certificate.atomic_write_text(layout.results / "bench.json", json.dumps(results, indent=1) + "\n")
+    table = markdown(rows, layout)
+    certificate.atomic_write_text(layout.results / "bench.md", table + f"\nTotal time {total:.0f} s.\n")
     for fname, tex in latex_tables(rows).items():
-        certificate.atomic_write_text(results_dir / fname, tex)
-    if write_readme:
+        certificate.atomic_write_text(layout.results / fname, tex)
+    if layout.readme is not None:
         update_readme(table + f"\nGenerated by `certsym bench --jobs {jobs}` on this 2-core machine; "
-                      f"generate + check times summed over the benchmarks: {total:.0f} s.\n")
+                      f"generate + check times summed over the benchmarks: {total:.0f} s.\n", layout.readme)
     log(f"bench: {sum(r.get('status') == 'ACCEPT' for r in rows)}/{len(rows)} certified, "
         f"{total:.0f} s")
     return 0
 
 
-def interval_throughput(name: str = "unstable_lds", n_boxes: int = 100_000, n_mp: int = 2000,
+def interval_throughput(name: str, layout: Layout, n_boxes: int = 100_000, n_mp: int = 2000,
                         log=print) -> dict:
     """Box checks per second: the verified numpy kernel against mpmath.iv on the same boxes
     (a network range over an input box and the weight box mu +- 2 sigma)."""
-    system = load_system(toml_path(name))
+    system = load_system(layout.toml(name))
     bnn = BNN.load(system.weights_path, system.n)
     W = weight_box(bnn, Fraction(2))
     rng = np.random.default_rng(0)
@@ -233,16 +270,18 @@ P1_BEGIN = "<!-- phase1 table begin -->"
 P1_END = "<!-- phase1 table end -->"
 
 
-def phase1(names: list[str], out_dir: Path, write_readme: bool, log=print) -> int:
-    """`certsym barrier` (the paper's SOS route) on each benchmark; the phase-1 table."""
-    names = names or [n for n in ORDER]
+def phase1(names: list[str], layout: Layout, log=print) -> int:
+    """`certsym barrier` (the paper's SOS route) on each benchmark, certificates in OUT/phase1/;
+    the phase-1 table."""
+    names = names or layout.names()
     rows = []
     t_all = time.time()
     for name in names:
-        system = load_system(toml_path(name))
-        out = out_dir / f"{name}.json"
+        toml = layout.toml(name)
+        system = load_system(toml)
+        out = layout.out / "phase1" / f"{name}.json"
         t0 = time.time()
-        r = subprocess.run([sys.executable, "-m", "certsym", "barrier", str(toml_path(name)),
+        r = subprocess.run([sys.executable, "-m", "certsym", "barrier", str(toml),
                             "-o", str(out), "--deg-b-max", "4"], capture_output=True, text=True)
         row = {"name": name, "title": system.title, "paper": system.paper,
                "time_s": round(time.time() - t0, 1)}
@@ -250,7 +289,7 @@ def phase1(names: list[str], out_dir: Path, write_readme: bool, log=print) -> in
             cert = certificate.read(out)
             t1 = time.time()
             chk = subprocess.run([sys.executable, "-m", "certsym", "check", str(out), "--system",
-                                  str(toml_path(name))], capture_output=True, text=True)
+                                  str(toml)], capture_output=True, text=True)
             meta = cert["meta"]
             row.update({"status": "ACCEPT" if chk.returncode == 0 else "REJECT",
                         "deg_p": meta["deg_p"], "deg_B": meta["deg_B"],
@@ -265,15 +304,10 @@ def phase1(names: list[str], out_dir: Path, write_readme: bool, log=print) -> in
         log(f"{name}: {row['status']} gamma {row.get('gamma')}")
         rows.append(row)
     table = phase1_table(rows)
-    certificate.atomic_write_text(RESULTS_DIR / "phase1.json", json.dumps(rows, indent=1) + "\n")
-    if write_readme:
-        text = (ROOT / "README.md").read_text()
-        block = f"{P1_BEGIN}\n{table}\n`certsym bench --phase1` took {time.time() - t_all:.0f} s.\n{P1_END}"
-        if P1_BEGIN in text:
-            text = re.sub(re.escape(P1_BEGIN) + ".*?" + re.escape(P1_END), lambda m: block, text, flags=re.S)
-        else:
-            text += "\n" + block + "\n"
-        certificate.atomic_write_text(ROOT / "README.md", text)
+    certificate.atomic_write_text(layout.results / "phase1.json", json.dumps(rows, indent=1) + "\n")
+    if layout.readme is not None:
+        update_readme(f"{table}\n`certsym bench --phase1` took {time.time() - t_all:.0f} s.\n", layout.readme,
+                      P1_BEGIN, P1_END)
     return 0
 
 

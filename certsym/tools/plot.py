@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from certsym.checker.network import mass_text
 from certsym.io.system import sample_region
 from certsym.poly import polynomial as P
 from certsym.tools.simulate import simulate
@@ -23,7 +24,8 @@ def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed:
     center = [float((a + c) / 2) for a, c in system.initial.bounding_box()]
     pairs = [(0, 1)] if n == 2 else [(i, i + 1) for i in range(min(n - 1, 3))]
     w = cert.get("weights") if cert else None
-    fig, axes = plt.subplots(1, len(pairs) + (1 if w else 0), figsize=(5.2 * (len(pairs) + (1 if w else 0)), 4.6))
+    fig, axes = plt.subplots(1, len(pairs) + (1 if w else 0), figsize=(5.2 * (len(pairs) + (1 if w else 0)), 4.9),
+                             layout="constrained")
     axes = np.atleast_1d(axes)
     dom = system.domain.bounding_box()
     rng = np.random.default_rng(seed)
@@ -67,10 +69,7 @@ def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed:
         ax.set_ylim(gj[0], gj[-1])
         ax.set_xlabel(system.states[i])
         ax.set_ylabel(system.states[j])
-        head = "B = 0 (green)" if cert else "no certificate; mean-network paths"
-        title = f"{system.title}: {head}" + ("" if n == 2 else
-                                                     ", slice through Theta's centre; paths projected")
-        ax.set_title(title, fontsize=9)
+        ax.set_title(f"{system.states[i]} - {system.states[j]}" + ("" if n == 2 else " slice"), fontsize=9)
     if w:
         ax = axes[-1]
         box = w["boxes"][0]
@@ -90,8 +89,10 @@ def plot_certificate(cert: dict, system, bnn, out: Path, n_traj: int = 12, seed:
         if more:
             ax.legend(fontsize=7, loc="lower right")
         ax.set_title(f"weight set W ({len(w['boxes'])} disjoint boxes), mass >= "
-                     f"{float(Fraction(w['mass_lower_bound'])):.6g}", fontsize=9)
-    fig.tight_layout()
+                     f"{mass_text(Fraction(w['mass_lower_bound']))}", fontsize=9)
+    head = "B = 0 (green), Theta (blue), X_u (red)" if cert else "no certificate: mean-network paths"
+    fig.suptitle(f"{system.title}: {head}" + ("" if n == 2 else "; slices through Theta's centre, paths projected"),
+                 fontsize=10)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp.png")

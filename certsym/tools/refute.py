@@ -27,7 +27,7 @@ import numpy as np
 from certsym.checker import enclosure as CE, refutation as CR
 from certsym.checker.arithmetic import ARB_PRECS, MAX_ORDER, arb_ball, arb_precision
 from certsym.errors import CertsymError, NotCertified
-from certsym.io.certificate import atomic_write_text, validate_exact
+from certsym.io.certificate import atomic_write_text, relative_system_file, validate_exact
 from certsym.phase2.section import network_json
 from certsym.poly.polynomial import rational_str
 from certsym.tools.simulate import (adversarial_starts, find_adversarial_trajectory, first_hit,
@@ -381,6 +381,7 @@ def refute(system, bnn, R: Fraction, out=None, rng=None, log=print, samples: int
             failures.append(f"{label}: the refutation fails its own check ({'; '.join(verdict['reasons'][:3])})")
             continue
         if out is not None:
+            ref = relative_system_file(ref, out)
             atomic_write_text(out, json.dumps(ref, indent=1) + "\n")
         return ref, verdict
     what = "the mean weights" if R == 0 else f"constant weights in W({float(R):.6g})"

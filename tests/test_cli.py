@@ -1,0 +1,131 @@
+"""The command line (issue 9): --version, help text on every option of every subcommand, one
+line and exit 2 for bad input to every command, progress lines at least every 10 s (the
+heartbeat, with a test clock), the summary lines of generate (uniform S and the first box,
+masses rounded down) and --keep-uniform."""
+
+import argparse
+import copy
+import json
+import re
+import subprocess
+import sys
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+
+from certsym import checker, progress
+from certsym.cli import build_parser
+from certsym.phase2.section import certify_weights
+from certsym.version import __version__
+from conftest import write_tiny
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "examples" / "benchmarks"
+
+
+def cli(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "certsym", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=600)
+
+
+def parsers(ap):
+    yield ap.prog, ap
+    for action in ap._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from parsers(sub)
+
+
+def test_every_option_of_every_command_has_help():
+    seen = 0
+    for prog, parser in parsers(build_parser()):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                continue
+            seen += 1
+            assert action.help and action.help != argparse.SUPPRESS, f"{prog}: {action.option_strings or action.dest}"
+    assert seen > 80     # the walk reached every subcommand
+
+
+def test_version():
+    r = cli("--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"certsym {__version__}"
+
+
+@pytest.mark.parametrize("argv", [
+    ["barrier", "missing.toml"], ["generate", "missing.toml"], ["refute", "missing.toml"],
+    ["falsify", "missing.toml"], ["plot", "missing.toml"], ["weights", "missing.json"], ["latex", "missing.json"],
+    ["plot", "missing.json"], ["check", "missing.json"], ["check", "README.md"], ["latex", "README.md"],
+    ["bench", "--examples", "missing"], ["import-torch", "missing.pt", "-o", "/tmp/x.npz"],
+    ["generate", "examples/benchmarks/README.md"],
+])
+def test_bad_input_to_every_command_is_one_line_and_exit_2(argv):
+    r = cli(*argv)
+    assert r.returncode == 2, (argv, r.returncode, r.stderr[-1000:])
+    assert len(r.stderr.strip().splitlines()) == 1 and r.stdout == "", (argv, r.stderr, r.stdout)
+
+
+def test_the_heartbeat_prints_a_line_when_quiet_for_10_s():
+    now = [0.0]
+    lines = []
+    hb = progress.Heartbeat(lines.append, clock=lambda: now[0])
+    hb.set_phase("first weight box: r = 2")
+    hb.detail = "cover level 7"
+    for t in (0.0, 5.0, 9.9):
+        now[0] = t
+        hb.tick()
+    assert lines == []
+    now[0] = 10.0
+    hb.tick()
+    assert lines == ["  ... first weight box: r = 2: cover level 7 (10 s in this phase, 10 s in all)"]
+    now[0] = 15.0
+    hb.log("  r = 2: verified")                 # any line resets the clock
+    now[0] = 24.0
+    hb.tick()
+    assert len(lines) == 2
+    now[0] = 25.0
+    hb.tick()
+    assert len(lines) == 3 and lines[-1].startswith("  ... first weight box")
+
+
+def test_phase_and_detail_reach_the_active_heartbeat():
+    lines = []
+    with progress.heartbeat(lines.append, every=3600) as log:
+        progress.phase("union (branch and bound)")
+        progress.detail("cover level 3")
+        hb = progress._active[-1]
+        assert (hb.phase, hb.detail) == ("union (branch and bound)", "cover level 3")
+        log("x")
+    assert lines == ["x"] and progress._active == []
+    progress.phase("no heartbeat: nothing happens")
+
+
+def test_generate_prints_the_uniform_box_and_the_first_box(tmp_path):
+    toml = write_tiny(tmp_path / "sys")
+    r = cli("generate", toml, "-o", tmp_path / "t.json", "--keep-uniform", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    line = r.stdout.strip()
+    assert line.startswith("tiny: route network; S = mu +- 7.992 sigma verified (mass >= 1 - ") and "first box S" in line
+    assert not re.search(r"mass >= 1(?! - )", line + r.stderr)      # never rounded up to 1
+    assert "  network route: S = mu +- " in r.stderr and "  sos route skipped: the mass found" in r.stderr
+    v = json.loads(cli("check", "--json", tmp_path / "t.json", cwd=tmp_path).stdout)
+    assert v["box_kind"] == "radius" and Fraction(v["box_radius"]) == Fraction(1023, 128)
+
+
+def test_keep_uniform_keeps_S_and_reports_the_shaped_box(phase1_copy):
+    """unstable_lds (the sos route's B): a shaped box would have more mass than S; with
+    keep_uniform the first box is S itself (radius, its own cover), the union grows around it,
+    and the checker accepts (boxes disjoint from S) and reports S's radius."""
+    system, bnn, cert = phase1_copy
+    quiet = lambda *a, **k: None  # noqa: E731
+    section, stats = certify_weights(cert, system, bnn, log=quiet, keep_uniform=True, weight_set="union", budget=None,
+                                     max_tests=4)
+    box = section["boxes"][0]
+    assert "radius" in box and Fraction(box["radius"]) == Fraction(stats["uniform_r"])
+    assert Fraction(stats["mass_shaped_not_kept"]) > Fraction(stats["mass_uniform_S"])
+    assert Fraction(section["mass_lower_bound"]) >= Fraction(stats["mass_uniform_S"])
+    c = copy.deepcopy(cert)
+    c["weights"] = section
+    v = checker.check_certificate(c, str(system.source_path))
+    assert v["verdict"] == "ACCEPT" and v["box_kind"] == "radius" and v["box_radius"] == box["radius"], v["reasons"]
