@@ -128,7 +128,7 @@ def generate(system_path, output=None, log=G.log_stderr, **options) -> GenerateR
     system, bnn = G.load(system_path)
     with progress.heartbeat(log) as log:
         try:
-            cert = G.both(system, bnn, opts, log)
+            cert = G.both(system, bnn, opts, log, started=t0)
         except NotCertified as exc:
             why = _diagnosis(system, bnn, opts.seed)
             raise NotCertified(f"{why}; {exc}" if why else str(exc)) from None

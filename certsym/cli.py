@@ -43,6 +43,7 @@ def _log(*args) -> None:
 
 BARRIER_OPTIONS = ("deg_p", "deg_b", "fit", "taylor_degree", "seed", "deg_b_max", "search_time")
 WEIGHTS_OPTIONS = ("target", "max_boxes", "weight_set", "union_time", "delta", "samples", "seed", "keep_uniform")
+GENERATE_OPTIONS = ("time_limit",)
 
 
 def default_output(system_name: str) -> Path:
@@ -51,6 +52,16 @@ def default_output(system_name: str) -> Path:
 
 def _options(args, names) -> dict:
     return {k: getattr(args, k) for k in names}
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not (v > 0 and np.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}")
+    return v
 
 
 def _output(args, system_path) -> Path:
@@ -79,7 +90,7 @@ def cmd_weights(args) -> int:
 
 def cmd_generate(args) -> int:
     r = api.generate(args.system, output=_output(args, args.system), log=_log, route=args.route,
-                     **_options(args, BARRIER_OPTIONS + WEIGHTS_OPTIONS))
+                     **_options(args, BARRIER_OPTIONS + WEIGHTS_OPTIONS + GENERATE_OPTIONS))
     print(f"{r.verdict.system}: route {r.route}; {api.summary(r.certificate)}; checked ACCEPT -> {r.path}")
     return 0
 
@@ -299,6 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="network: B searched against the network; sos: the paper's B for "
                         "p +- gamma; best (default): both, keep the larger mass (a route that cannot beat "
                         "the mass found stops)")
+    g.add_argument("--time-limit", type=_seconds, default=600.0, metavar="SECONDS",
+                   help="bound of the whole run (default 600): every stage's budget is cut to what is left, "
+                        "the best certificate found so far is checked and written, or exit 3 with the reason")
     g.set_defaults(func=cmd_generate)
     c = sub.add_parser("check", help="re-check a certificate (or a refutation) with the independent checker")
     c.add_argument("file", help="a certificate or refutation file (JSON)")

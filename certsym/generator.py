@@ -54,7 +54,9 @@ class Options:
     keep_uniform: bool = False          # the first box is S = mu +- r sigma (its own cover), never a shaped box
     phase2_time: float | None = 180.0   # the first weight box of each candidate, seconds
     network_time: float | None = 180.0  # the network route's phase 1, seconds
-    improve_time: float | None = 240.0  # the network route's radius rounds, seconds
+    improve_time: float | None = 180.0  # the network route's radius homotopy, seconds
+    time_limit: float | None = 600.0    # the whole run (both routes, the union, the check), seconds
+    end: float | None = None            # set by both(): the time.time() by which the routes end
 
     def with_changes(self, **changes) -> "Options":
         unknown = sorted(set(changes) - set(self.__dataclass_fields__))
@@ -116,7 +118,8 @@ def _network(system: System, bnn: BNN, opts: Options, log, beat=None) -> dict:
     return network_route.certify(system, bnn, deg_B=deg, taylor_degree=opts.taylor_degree,
                                  seed=opts.seed, log=log, max_boxes=opts.max_boxes,
                                  time_budget=opts.network_time, improve_budget=opts.improve_time,
-                                 phase2_time=opts.phase2_time, keep_uniform=opts.keep_uniform)
+                                 phase2_time=opts.phase2_time, keep_uniform=opts.keep_uniform,
+                                 end=opts.end)
 
 
 def _sos(system: System, bnn: BNN, opts: Options, log, beat=None) -> dict:
@@ -137,16 +140,42 @@ def _mass(cert: dict) -> Fraction:
     return Fraction(cert["weights"]["mass_lower_bound"])
 
 
-def both(system: System, bnn: BNN, opts: Options, log=log_stderr) -> dict:
+CHECK_SHARE = 0.1     # of --time-limit kept for the independent check
+
+
+def within(opts: Options, end: float | None) -> Options:
+    """opts with every time budget cut to what is left before `end` (a time.time() value)."""
+    if end is None:
+        return opts
+    left = max(end - time.time(), 1.0)
+    cut = lambda v: left if v is None else min(v, left)  # noqa: E731
+    return opts.with_changes(search_time=cut(opts.search_time), union_time=cut(opts.union_time),
+                             phase2_time=cut(opts.phase2_time), network_time=cut(opts.network_time),
+                             improve_time=cut(opts.improve_time), end=end)
+
+
+def both(system: System, bnn: BNN, opts: Options, log=log_stderr, started: float | None = None) -> dict:
     """Both phases by opts.route (`best` keeps the larger mass), then opts.weight_set's boxes.
     With `best`, a route that cannot beat the mass found before stops: it is skipped when that
     mass is within SKIP_GAIN of 1, and the sos route's bisection stops once its S cannot beat it
-    (find_radius). A summary line per route. NotCertified lists every route's failure."""
+    (find_radius). A summary line per route. NotCertified lists every route's failure.
+    opts.time_limit bounds the whole run: every budget is cut to what is left (checked between
+    steps), CHECK_SHARE of it stays for the check, a route that has no time left is skipped,
+    and the best certificate found so far is kept. `started`: when the run began (default now;
+    the API passes the time before loading the system)."""
     if opts.route not in ROUTES:
         raise CertsymError(f"unknown route {opts.route!r} ({', '.join(ROUTES)})")
+    if opts.time_limit is not None and not opts.time_limit > 0:
+        raise CertsymError(f"--time-limit: expected seconds > 0, got {opts.time_limit}")
+    started = time.time() if started is None else started
+    end = None if opts.time_limit is None else started + (1 - CHECK_SHARE) * opts.time_limit
     results, failures = [], []
     for name, route in (("network", _network), ("sos", _sos)):
         if opts.route not in (name, "best"):
+            continue
+        if end is not None and time.time() >= end:
+            failures.append(f"{name} route: not started, the time limit of {opts.time_limit:g} s was reached")
+            log(f"  {name} route skipped: the time limit of {opts.time_limit:g} s was reached")
             continue
         beat = max(map(_mass, results), default=None)
         if beat is not None and 1 - beat <= SKIP_GAIN:
@@ -155,7 +184,7 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr) -> dict:
             continue
         t0 = time.time()
         try:
-            results.append(route(system, bnn, opts, log, beat=beat))
+            results.append(route(system, bnn, within(opts, end), log, beat=beat))
             log(f"  {name} route: {summary(results[-1])} ({time.time() - t0:.0f} s)")
         except NotCertified as exc:
             failures.append(f"{name} route: {exc}")
@@ -163,7 +192,10 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr) -> dict:
     if not results:
         raise NotCertified("; ".join(failures))
     cert = max(results, key=lambda c: Fraction(c["weights"]["mass_lower_bound"]))
-    cert = extend(cert, system, bnn, opts, log)
+    if end is None or time.time() < end:
+        cert = extend(cert, system, bnn, within(opts, end), log)
+    else:
+        log(f"  the union is skipped: the time limit of {opts.time_limit:g} s was reached")
     if failures:
         cert["meta"]["routes_failed"] = failures
     return cert

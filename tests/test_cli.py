@@ -106,11 +106,12 @@ def test_generate_prints_the_uniform_box_and_the_first_box(tmp_path):
     r = cli("generate", toml, "-o", tmp_path / "t.json", "--keep-uniform", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     line = r.stdout.strip()
-    assert line.startswith("tiny: route network; S = mu +- 7.992 sigma verified (mass >= 1 - ") and "first box S" in line
+    # the homotopy verifies every radius up to its r_max = 8 (the tiny loop is safe for any weights there)
+    assert line.startswith("tiny: route network; S = mu +- 8 sigma verified (mass >= 1 - ") and "first box S" in line
     assert not re.search(r"mass >= 1(?! - )", line + r.stderr)      # never rounded up to 1
     assert "  network route: S = mu +- " in r.stderr and "  sos route skipped: the mass found" in r.stderr
     v = json.loads(cli("check", "--json", tmp_path / "t.json", cwd=tmp_path).stdout)
-    assert v["box_kind"] == "radius" and Fraction(v["box_radius"]) == Fraction(1023, 128)
+    assert v["box_kind"] == "radius" and Fraction(v["box_radius"]) == 8
 
 
 def test_keep_uniform_keeps_S_and_reports_the_shaped_box(phase1_copy):

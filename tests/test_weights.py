@@ -163,44 +163,7 @@ def test_weights_far_outside_W_find_violations(lds_full):
     assert _simulate_weights(s, bnn, mu - 12 * sd, mu + 12 * sd, rng, starts * 5, switch=3.0)
 
 
-@pytest.fixture(scope="module")
-def lds_network():
-    from certsym.routes import network_route as NB
-    s = load_system(BENCH / "unstable_lds.toml")
-    bnn = BNN.load(s.weights_path, s.n)
-    cert = NB.certify(s, bnn, deg_B=2, log=lambda *a: None)
-    return s, bnn, cert
-
-
-def test_network_route_accepts_and_beats_the_paper(lds_network):
-    from certsym import checker
-    s, bnn, cert = lds_network
-    v = checker.check_certificate(cert, str(BENCH / "unstable_lds.toml"))
-    assert v["verdict"] == "ACCEPT", v["reasons"]
-    assert cert["barrier"]["level_set"] == "cover" and v["gamma"] is None
-    assert Fraction(cert["weights"]["mass_lower_bound"]) > Fraction(45, 100)   # paper P_S
-
-
-@pytest.mark.parametrize("tamper", ["lie-claim", "tube-target", "no-weights", "gamma", "B"])
-def test_network_route_tampering_rejected(lds_network, tamper):
-    import copy
-    from certsym import checker
-    s, bnn, cert = lds_network
-    bad = copy.deepcopy(cert)
-    if tamper == "lie-claim":
-        claim = copy.deepcopy(bad["barrier"]["claims"][0])
-        claim.update({"kind": "lie", "e": "0", "delta0": ["0"] * s.n, "delta1": ["0"] * s.n,
-                      "lambda": []})
-        bad["barrier"]["claims"].append(claim)
-    elif tamper == "tube-target":
-        bad["weights"]["target"] = "tube"
-    elif tamper == "no-weights":
-        del bad["weights"]
-    elif tamper == "gamma":
-        bad["barrier"]["gamma"] = "1"
-    else:
-        bad["barrier"]["B"][0][1] = str(Fraction(bad["barrier"]["B"][0][1]) + Fraction(1, 10**6))
-    assert checker.check_certificate(bad)["verdict"] == "REJECT"
+# the network route end to end (acceptance, tampering): tests/test_band_homotopy.py
 
 
 @pytest.mark.parametrize("name", ["unstable_lds", "pendulum_all", "chesi_4d"])

@@ -20,23 +20,30 @@ from certsym.phase2.network_bounds import weight_box
 
 
 def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
-                max_boxes: int = 200_000, deadline: float | None = None, feedback=None, beat=None):
+                max_boxes: int = 200_000, deadline: float | None = None, feedback=None, beat=None,
+                r_lo: Fraction = Fraction(0)):
     """Largest r (bisection) for which the box mu +- r sigma verifies; returns (r, cover).
     Past the deadline (time.time() value) the bisection stops with the best r so far.
     `feedback` (a dict), if given, receives the open leaves of the smallest radius that
     failed ("r_fail", "open_boxes"): counterexamples for a better barrier. With `beat` (a
     mass found before, --route best), NotCertified as soon as a radius fails whose box has no
-    more mass than beat: no S of this bisection can beat it."""
+    more mass than beat: no S of this bisection can beat it. With r_lo > 0 (a radius the
+    search already verified, a multiple of 1/1024), the bisection starts there: it must verify,
+    and 5 steps halve [r_lo, 1.15 r_lo + 0.1] (or up to r_max): the homotopy's radius is
+    near the end already."""
     best = None
     t0 = time.time()
-    progress.phase("first weight box: r = 0 (the mean weights)")
-    W = weight_box(bnn, Fraction(0))
+    r_lo = Fraction(r_lo)
+    progress.phase(f"first weight box: r = {float(r_lo):.4g}" + (" (the mean weights)" if not r_lo else ""))
+    W = weight_box(bnn, r_lo)
     cover = build_cover(tests, bnn, W, root, max_boxes)
     if not cover.complete:
-        raise NotCertified("the condition fails even for the mean weights (r = 0) on part of "
+        raise NotCertified(f"the condition fails for r = {float(r_lo):.4g} on part of "
                            "the zero level set of B; B is not a barrier for this network")
-    best = (Fraction(0), cover)
-    lo, hi = 0.0, r_max
+    best = (r_lo, cover)
+    lo, hi = float(r_lo), r_max
+    if r_lo > 0:
+        hi, steps = min(r_max, 1.15 * float(r_lo) + 0.1), 5
     for step in tqdm(range(steps), desc="weight-box radius", unit="step", leave=False, disable=None):
         if deadline is not None and time.time() > deadline:
             log("  time budget reached: keeping the best verified radius")

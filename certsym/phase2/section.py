@@ -32,13 +32,15 @@ def network_json(bnn) -> dict:
 def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=print,
                     max_boxes: int = 200_000, r_max: float = 8.0,
                     time_budget: float | None = None, shape: bool = True, feedback=None,
-                    weight_set: str = "box", keep_uniform: bool = False, beat=None, **set_options) -> dict:
+                    weight_set: str = "box", keep_uniform: bool = False, beat=None, r_lo=Fraction(0),
+                    **set_options) -> dict:
     """Phase 2 on a phase-1 certificate: the largest verified box S = mu +- r sigma, the
     shaped box around it when that has more mass (unless keep_uniform: S stays the first box,
     with its own cover, and the shaped box's mass is only reported), and with weight_set
     "union" or "sampled" more disjoint boxes (extend_weights). time_budget: seconds (None: no
     limit; the bisection's and the shaping's step counts stop them). beat: a mass found before
-    (the bisection stops when S cannot beat it, find_radius). Returns (section, stats)."""
+    (the bisection stops when S cannot beat it, find_radius). r_lo: a radius already verified
+    (find_radius starts there). Returns (section, stats)."""
     if weight_set not in WEIGHT_SETS:
         raise CertsymError(f"unknown weight set {weight_set!r} ({', '.join(WEIGHT_SETS)})")
     if target not in ("state-wise", "tube"):
@@ -50,7 +52,7 @@ def certify_weights(cert: dict, system, bnn, target: str = "state-wise", log=pri
     tests = leaf_tests_for(cert, system, target)
     root = cover_root(system)
     r, cover = find_radius(tests, bnn, root, log, r_max=r_max, max_boxes=max_boxes,
-                           deadline=deadline, feedback=feedback, beat=beat)
+                           deadline=deadline, feedback=feedback, beat=beat, r_lo=r_lo)
     W = weight_box(bnn, r)
     mass = mass_S = radius_mass_lower(r, bnn.n_bayes)
     box = {"radius": _q(r)}

@@ -37,6 +37,7 @@ from certsym.phase2.leaf_tests import LeafTests
 from certsym.phase2.network_bounds import network_range, weight_box
 from certsym.phase2.section import certify_weights
 from certsym.poly import polynomial as P
+from certsym.routes import band_lp
 from certsym.version import __version__
 
 
@@ -311,139 +312,122 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
     return sorted(results, key=lambda z: -z[0]), lp
 
 
+class BandStage:
+    """The homotopy at one degree of B: the scaled problem (Taylor models, set claims), the
+    band LP's samples and basis, the cover as the judge, the certificate of a verified step."""
+
+    def __init__(self, system, bnn, deg, taylor_degree, seed, max_boxes, log):
+        n = self.n = system.n
+        self.system, self.bnn, self.deg, self.taylor_degree, self.log = system, bnn, deg, taylor_degree, log
+        zero = P.context(n).from_dict({})
+        self.prob = make_problem(system, zero, deg, taylor_degree)
+        self.models = barrier_section(system, self.prob, None, None, zero, [])["dynamics_models"]
+        self.lie_ineqs = [P.from_sympy(g, system.xs) for g in system.lie_region()[0]]
+        self.root = cover_root(system)
+        samples = Samples(system, np.random.default_rng(seed + 2), BAND_SAMPLES.get(n, 40000))
+        self.lp = NetworkBarrierLP(system, bnn, deg, samples)
+        self.budget = min(max_boxes, VERIFY_BOXES.get(n, 200_000))
+
+    def coefficients(self, B: dict) -> np.ndarray:
+        return np.array([B.get(e, 0.0) for e in self.lp.basis])
+
+    def verify(self, b, r):
+        """True if the cover at r is complete for B, else the open leaves' centres."""
+        _, B_x = barrier_in_x(dict(zip(self.lp.basis, b)), self.prob.center, self.prob.scale, self.n)
+        tests = LeafTests({"B": P.encode(B_x), "dynamics_models": self.models}, self.n, self.lie_ineqs,
+                          "state-wise")
+        cover = build_cover(tests, self.bnn, weight_box(self.bnn, Fraction(r)), self.root, max_boxes=self.budget)
+        return True if cover.complete else cover.open_boxes.mean(axis=2)
+
+    def make_cert(self, b, r, deg_search):
+        B_y, B_x = barrier_in_x(dict(zip(self.lp.basis, b)), self.prob.center, self.prob.scale, self.n)
+        claims = prove_set_claims(self.prob, B_y, self.log)
+        barrier = barrier_section(self.system, self.prob, None, None, B_x, claims)
+        return certificate.assemble(barrier, {"generator": f"certsym {__version__}", "route": "network",
+                                              "deg_B": self.deg, "deg_B_search": deg_search,
+                                              "homotopy_radius": r, "taylor_degree": self.taylor_degree})
+
+
 def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: int = 0,
-            log=print, max_boxes: int = 200_000, cegis_rounds: int = 4, t_min: float = 1e-4,
-            time_budget: float | None = None, improve_budget: float | None = None,
-            improve_rounds: int = 6, phase2_time: float | None = None, keep_uniform: bool = False):
-    """The whole network route: LP hint, exact Theta/X_u claims, rigorous cover. Time limits in
-    seconds: time_budget (phase 1), improve_budget (radius rounds), phase2_time (each phase 2).
+            log=print, max_boxes: int = 200_000, time_budget: float | None = None,
+            improve_budget: float | None = None, phase2_time: float | None = None,
+            keep_uniform: bool = False, degrees=None, end: float | None = None,
+            r_max: float = 8.0):
+    """The whole network route: a sampled LP for the mean network (search at r = 0), the
+    radius homotopy by band LPs judged by the rigorous cover (band_lp) at each degree of
+    `degrees` in turn, each continuing from the last verified B (default [deg_B]; measured:
+    degree 8 after 4 adds 0.03 to oscillator's radius at 30-90 s per LP), exact Theta/X_u claims for the B of the largest verified radius (or the
+    next ones down), phase 2 from that radius up. Time limits in seconds: time_budget (the
+    search), improve_budget (the homotopy, all degrees), phase2_time; end: a time.time()
+    value that no stage starts after (each stage's budget is cut to it); r_max: the largest
+    radius the homotopy tries.
 
     Returns the certificate dict (barrier with level_set "cover", and weights)."""
     t0 = time.time()
-    # time limits (None: none; the counts cegis_rounds, improve_rounds and the LP's steps stop it)
-    deadline = None if time_budget is None else t0 + time_budget   # phase 2 has its own budget
-    candidates, lp = search(system, bnn, deg_B, log, seed=seed,
-                            deadline=None if time_budget is None else t0 + time_budget / 2)
-    n = system.n
-    zero = P.context(n).from_dict({})
-    prob = make_problem(system, zero, deg_B, taylor_degree)
+
+    def until(budget):
+        stop = None if budget is None else time.time() + budget
+        return end if stop is None else stop if end is None else min(stop, end)
+
+    candidates, _ = search(system, bnn, deg_B, log, seed=seed, steps=0, deadline=until(time_budget))
+    degrees = degrees or [deg_B]
+    homotopy_end = until(improve_budget)
     failures = []
-    root = cover_root(system)
-    lie_ineqs = [P.from_sympy(g, system.xs) for g in system.lie_region()[0]]
-    rng = np.random.default_rng(seed + 1)
-
-    def make_cert(B_num, r_lp, lam):
-        B_y, B_x = barrier_in_x(B_num, prob.center, prob.scale, n)
-        claims = prove_set_claims(prob, B_y, log)
-        barrier = barrier_section(system, prob, None, None, B_x, claims)
-        return certificate.assemble(barrier, {"generator": f"certsym {__version__}", "route": "network",
-                                              "deg_B": deg_B, "lp_radius": r_lp, "lp_lambda": lam,
-                                              "taylor_degree": taylor_degree})
-
-    for r_lp, lam, B_num in _spread(candidates):
-        cert = None
-        for round_ in range(cegis_rounds + 1):
-            progress.phase(f"network route: LP candidate r = {r_lp:.3f}, exact set claims and the cover at r = 0 "
-                           f"(round {round_ + 1})")
-            if deadline is not None and time.time() > deadline:
-                failures.append(f"r = {r_lp:.3f}: time budget of {time_budget:.0f} s used up")
-                cert = None
+    for _, _, B_num in candidates[:2]:
+        steps, r_ok, B_ok = [], None, B_num
+        for k, deg in enumerate(degrees):
+            if steps and homotopy_end is not None and time.time() > homotopy_end:
                 break
+            stage = BandStage(system, bnn, deg, taylor_degree, seed, max_boxes, log)
+            progress.phase(f"network route: radius homotopy by band LPs, degree {deg}")
+            found = band_lp.homotopy(stage.lp, stage.coefficients(B_ok), stage.verify, log, r_max=r_max,
+                                     deadline=homotopy_end, seed=seed, r_start=r_ok,
+                                     step=0.5 if r_ok is None else 0.25,
+                                     min_step=1 / 32 if k == len(degrees) - 1 else 1 / 8)
+            log(f"  band homotopy, degree {deg}: verified radii {', '.join(f'{r:.4g}' for r, _ in found)}")
+            new = [(r, b, stage) for r, b in found if r_ok is None or r > r_ok]
+            steps += new
+            if steps:
+                r_ok, b_ok, st = steps[-1]
+                B_ok = dict(zip(st.lp.basis, b_ok))
+        if not steps:
+            failures.append("the band LP found no B that the cover verifies for the mean network")
+            continue
+        phase1_s = round(time.time() - t0, 2)
+        claims_failed = {}
+        for r, b, stage in reversed(steps):
+            if end is not None and time.time() > end:
+                failures.append("the time limit was reached")
+                break
+            if claims_failed.get(stage.deg, 0) >= 2 and stage is not steps[0][2]:
+                continue        # this degree's set claims fail: on to the B of the degree before
             try:
-                cert = make_cert(B_num, r_lp, lam)
+                cert = stage.make_cert(b, r, deg_B)
             except CertsymError as exc:
-                log(f"  LP candidate r = {r_lp:.3f}: set claims not proved ({exc})")
-                cert = None
-                B_num = _densify_sets(lp, B_num, r_lp, lam, rng, log) if round_ < 2 else None
-                if B_num is None:
-                    failures.append(f"r = {r_lp:.3f}: {exc}")
-                    break
+                log(f"  band step r = {r:.4g} (degree {stage.deg}): set claims not proved ({exc})")
+                failures.append(f"r = {r:.4g}: {exc}")
+                claims_failed[stage.deg] = claims_failed.get(stage.deg, 0) + 1
                 continue
-            tests = LeafTests(cert["barrier"], n, lie_ineqs, "state-wise")
-            cover = build_cover(tests, bnn, weight_box(bnn, Fraction(0)), root,
-                                   max_boxes=max_boxes)
-            if cover.complete:
-                break
-            boxes = cover.open_boxes
-            centers = boxes.mean(axis=2)
-            pick = rng.choice(len(centers), size=min(len(centers), 1500), replace=False)
-            lp.samples.lie = np.vstack([lp.samples.lie, centers[pick]])
-            log(f"  counterexample round {round_ + 1}: {len(centers)} open leaves at r = 0; "
-                f"refining B with {len(pick)} new samples")
-            B_num, t = lp.refine(r_lp, B_num)
-            if t <= t_min:
-                B_num, t = lp.refine(r_lp / 2, B_num)
-                r_lp = r_lp / 2
-            cert = None
-        if cert is None:
-            continue
-        cert["meta"]["time_phase1_s"] = round(time.time() - t0, 2)
-        feedback = {}
-        try:
-            section, stats = certify_weights(cert, system, bnn, "state-wise", log=log, time_budget=phase2_time,
-                                             max_boxes=max_boxes, feedback=feedback, keep_uniform=keep_uniform)
-        except NotCertified as exc:
-            failures.append(f"r = {r_lp:.3f}: {exc}")
-            log(f"  LP candidate r = {r_lp:.3f}: cover failed ({exc})")
-            continue
-        cert["weights"] = section
-        cert["meta"]["phase2"] = stats
-        return _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, log,
-                            max_boxes, rng, t_min,
-                            None if improve_budget is None else time.time() + improve_budget, improve_rounds,
-                            phase2_time, keep_uniform)
-    raise NotCertified(f"{system.name}: network route failed for every LP candidate "
-                       f"(deg B = {deg_B}): {failures[0] if failures else 'no candidate'}")
+            cert["meta"]["time_phase1_s"] = phase1_s
+            try:
+                left = until(phase2_time)
+                section, stats = certify_weights(cert, system, bnn, "state-wise", log=log,
+                                                 time_budget=None if left is None else max(left - time.time(), 1.0),
+                                                 max_boxes=max_boxes, keep_uniform=keep_uniform,
+                                                 r_lo=Fraction(r))
+            except NotCertified as exc:
+                log(f"  band step r = {r:.4g}: phase 2 failed ({exc})")
+                failures.append(f"r = {r:.4g}: {exc}")
+                continue
+            cert["weights"] = section
+            cert["meta"]["phase2"] = stats
+            return cert
+    raise NotCertified(f"{system.name}: network route failed (degrees of B {degrees}): "
+                       f"{failures[-1] if failures else 'no candidate'}")
 
 
-def _mass(cert) -> Fraction:
-    return Fraction(cert["weights"]["mass_lower_bound"])
-
-
-def _grow_radius(cert, feedback, B_num, r_lp, lam, lp, make_cert, system, bnn, log, max_boxes,
-                 rng, t_min, deadline, rounds, phase2_time=None, keep_uniform=False):
-    """Counterexample-guided growth of the verified radius: the cover's open leaves at the
-    smallest radius that failed are states where B's condition fails for the network (or
-    is not yet proved); they join the LP's samples and B is re-fitted (trust region) at the
-    LP's radius, or halfway down to the verified one. Keeps the certificate of largest mass."""
-    best = cert
-    for k in range(rounds):
-        progress.phase(f"network route: radius round {k + 1} of {rounds}")
-        boxes = feedback.get("open_boxes")
-        r_ok = cert["meta"]["phase2"]["uniform_r_float"]
-        if boxes is None or (deadline is not None and time.time() > deadline):
-            break
-        centers = boxes.mean(axis=2)
-        pick = rng.choice(len(centers), size=min(len(centers), 2000), replace=False)
-        lp.samples.lie = np.vstack([lp.samples.lie, centers[pick]])
-        # aim at the LP's radius, or beyond the verified one when that has reached it
-        r_lp = max(r_lp, 1.25 * r_ok + 0.1)
-        target, B_new, t = r_lp, None, -np.inf
-        for _ in range(4):
-            B_new, t = lp.refine(target, B_num)
-            if t > t_min:
-                break
-            target = (target + r_ok) / 2
-        log(f"  radius round {k + 1}: {len(centers)} open leaves at r = "
-            f"{float(feedback['r_fail']):.3f}; B refitted at r = {target:.3f} (margin {t:.3g})")
-        if t <= t_min:
-            break
-        try:
-            cand = make_cert(B_new, target, lam)
-            cand["meta"]["time_phase1_s"] = cert["meta"]["time_phase1_s"]
-            feedback = {}
-            section, stats = certify_weights(cand, system, bnn, "state-wise", log=log, time_budget=phase2_time,
-                                             max_boxes=max_boxes, feedback=feedback, keep_uniform=keep_uniform)
-        except CertsymError as exc:
-            log(f"  radius round {k + 1}: not certified ({exc})")
-            break
-        cand["weights"] = section
-        cand["meta"]["phase2"] = stats
-        cand["meta"]["radius_rounds"] = k + 1
-        B_num, cert = B_new, cand
-        if _mass(cand) > _mass(best):
-            best = cand
-    return best
+BAND_SAMPLES = {1: 4000, 2: 20000, 3: 30000, 4: 40000}
+VERIFY_BOXES = {1: 20_000, 2: 60_000, 3: 150_000, 4: 200_000}
 
 
 def _densify_sets(lp, B_num, r, lam, rng, log, k: int = 100_000, keep: int = 1000):

@@ -1,0 +1,144 @@
+"""The network route's radius homotopy (routes/band_lp.py): band LPs judged by the rigorous
+cover. End to end on unstable_lds with the homotopy capped at r = 2 (a count, not a time):
+the certificate is accepted, its radius comes from the homotopy, tampering is rejected, and
+closed loops whose weights switch among the corners of W's boxes never reach X_u."""
+
+from __future__ import annotations
+
+import copy
+import itertools
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from certsym import checker
+from certsym.io.controller import BNN
+from certsym.io.system import load_system, sample_region
+from certsym.routes import band_lp
+from certsym.routes import network_route as NR
+from certsym.phase2.network_bounds import network_range, weight_box
+from certsym.tools.simulate import region_membership, simulate
+
+BENCH = Path(__file__).resolve().parents[1] / "examples" / "benchmarks"
+quiet = lambda *a, **k: None  # noqa: E731
+
+
+@pytest.fixture(scope="module")
+def lds_band():
+    s = load_system(BENCH / "unstable_lds.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    cert = NR.certify(s, bnn, deg_B=4, degrees=[4], log=quiet, r_max=2.0)
+    return s, bnn, cert
+
+
+def test_homotopy_certificate_accepted_beyond_the_mean(lds_band):
+    s, bnn, cert = lds_band
+    v = checker.check_certificate(cert, str(BENCH / "unstable_lds.toml"))
+    assert v["verdict"] == "ACCEPT", v["reasons"]
+    assert cert["barrier"]["level_set"] == "cover" and cert["meta"]["deg_B"] == 4 and v["gamma"] is None
+    assert Fraction(cert["weights"]["mass_lower_bound"]) > Fraction(45, 100)   # paper P_S
+    # the homotopy verified radius 2 (r_max) from r = 0, and phase 2 started there
+    assert cert["meta"]["homotopy_radius"] == 2.0
+    assert cert["meta"]["phase2"]["uniform_r_float"] >= 2.0
+
+
+@pytest.mark.parametrize("tamper", ["B", "radius", "leaf", "lie-claim", "tube-target", "no-weights", "gamma"])
+def test_homotopy_certificate_tampering_rejected(lds_band, tamper):
+    s, bnn, cert = lds_band
+    bad = copy.deepcopy(cert)
+    if tamper == "lie-claim":       # a Lie claim where the route has none
+        claim = copy.deepcopy(bad["barrier"]["claims"][0])
+        claim.update({"kind": "lie", "e": "0", "delta0": ["0"] * s.n, "delta1": ["0"] * s.n, "lambda": []})
+        bad["barrier"]["claims"].append(claim)
+    elif tamper == "tube-target":
+        bad["weights"]["target"] = "tube"
+    elif tamper == "no-weights":
+        del bad["weights"]
+    elif tamper == "gamma":
+        bad["barrier"]["gamma"] = "1"
+    elif tamper == "B":
+        bad["barrier"]["B"][0][1] = str(Fraction(bad["barrier"]["B"][0][1]) + Fraction(1, 10**3))
+    elif tamper == "radius":      # widen the first box by 20 %
+        box = bad["weights"]["boxes"][0]
+        for i, (lo, hi) in enumerate(zip(box["lo"], box["hi"])):
+            lo, hi = Fraction(lo), Fraction(hi)
+            box["lo"][i], box["hi"][i] = str(lo - (hi - lo) / 10), str(hi + (hi - lo) / 10)
+    else:                          # a 'cond' leaf relabelled 'B>0'
+        nodes = bad["weights"]["boxes"][0]["cover"]["nodes"]
+        k = next(i for i, nd in enumerate(nodes) if nd == ["l", "cond"])
+        nodes[k] = ["l", "B>0"]
+    assert checker.check_certificate(bad, str(BENCH / "unstable_lds.toml"))["verdict"] == "REJECT"
+
+
+def _corner_switching_hits(s, bnn, lo, hi, rng, starts, switch=0.25, t_final=10.0):
+    """Weights switched every `switch` time units among random corners of [lo, hi]."""
+    unsafe = [region_membership(r, s.xs, tol=0) for r in s.unsafe]
+    n_sw = int(t_final / switch) + 1
+    for x0 in starts:
+        corners = np.where(rng.random((n_sw, len(lo))) < 0.5, lo, hi)
+        params = [bnn.params_from_vector(w) for w in corners]
+        control = lambda t, x: bnn.forward(x[None], params[min(int(t / switch), n_sw - 1)])[0]  # noqa: E731
+        _, X = simulate(s, control, x0, t_final)
+        if any(m(X).any() for m in unsafe):
+            return True
+    return False
+
+
+def test_switching_among_corners_of_W_never_reaches_unsafe(lds_band):
+    s, bnn, cert = lds_band
+    rng = np.random.default_rng(3)
+    box_corners = [list(c) for c in itertools.product(*[(float(a), float(b)) for a, b in s.initial.box])]
+    starts = np.vstack([sample_region(s.initial, rng, 6), box_corners])
+    for box in cert["weights"]["boxes"][:3]:
+        lo = np.array([float(Fraction(v)) for v in box["lo"]])
+        hi = np.array([float(Fraction(v)) for v in box["hi"]])
+        assert not _corner_switching_hits(s, bnn, lo, hi, rng, starts)
+
+
+def test_corner_switching_is_not_vacuous(lds_band):
+    """Far outside W (r = 12 sigma) the same switching does reach X_u."""
+    s, bnn, _ = lds_band
+    mu, sd = bnn.mean_vector(), bnn.std_vector()
+    rng = np.random.default_rng(4)
+    starts = [list(c) for c in itertools.product(*[(float(a), float(b)) for a, b in s.initial.box])]
+    assert _corner_switching_hits(s, bnn, mu - 12 * sd, mu + 12 * sd, rng, starts * 3, switch=2.0)
+
+
+def test_band_lp_solution_satisfies_its_rows(lds_band):
+    """The band LP's B meets the condition a + b u + mu sign(B_ref) B >= t at the band's
+    samples, for u at both ends of the network's range (the LP is what it says)."""
+    s, bnn, cert = lds_band
+    samples = NR.Samples(s, np.random.default_rng(7), 3000)
+    lp = NR.NetworkBarrierLP(s, bnn, 4, samples)
+    cands, _ = NR.search(s, bnn, 4, quiet, steps=0)
+    bref = np.array([cands[0][2].get(e, 0.0) for e in lp.basis])
+    b, t = band_lp.band_lp(lp, bref, 1.0, rng=np.random.default_rng(0), k_zero=500)
+    assert b is not None and 0 < t <= band_lp.T_CAP
+    X = samples.lie
+    M, G = lp.features(X)
+    v = M @ bref
+    band = np.abs(v) <= band_lp.RHO * np.abs(v).max()
+    ulo, uhi = network_range(bnn, weight_box(bnn, Fraction(1)), X[band], X[band])
+    F0, F1 = lp.drift(X[band])
+    a = np.einsum("kci,ki->kc", G[band], F0) @ b
+    bb = np.einsum("kci,ki->kc", G[band], F1) @ b
+    relax = band_lp.MUS[0] * np.sign(v[band]) * (M[band] @ b)
+    for u in (ulo, uhi):
+        assert np.all(a + bb * u + relax >= t - 1e-6)
+    assert abs((lp.features(np.array([[float(sum(ab)) / 2 for ab in s.initial.box]]))[0] @ b)[0] - 1) < 1e-7
+
+
+def test_time_limit_reached_before_any_route_exits_3(tmp_path):
+    """--time-limit bounds the whole run: with no time left after loading the system, no
+    route starts, nothing is written, exit 3 with the reason."""
+    import subprocess
+    import sys
+    from conftest import write_tiny
+    toml = write_tiny(tmp_path / "sys")
+    out = tmp_path / "t.json"
+    r = subprocess.run([sys.executable, "-m", "certsym", "generate", str(toml), "-o", str(out),
+                        "--time-limit", "0.000001"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 3, r.stderr[-2000:]
+    assert "time limit" in r.stderr and not out.exists()
