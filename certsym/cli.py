@@ -244,7 +244,7 @@ def cmd_bench(args) -> int:
         return 0
     if args.phase1:
         return bench.phase1(args.names, layout, log=_log)
-    return bench.main(args.names, layout, [], log=_log, jobs=args.jobs)
+    return bench.main(args.names, layout, ["--time-limit", repr(args.time_limit)], log=_log, jobs=args.jobs)
 
 
 def _barrier_options(b) -> None:
@@ -348,6 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="README whose bench table is replaced (default: ./README.md if it has the table's markers)")
     bn.add_argument("--no-readme", action="store_true", help="do not update any README")
     bn.add_argument("--jobs", type=int, default=1, help="benchmarks run at the same time (default 1)")
+    bn.add_argument("--time-limit", type=_seconds, default=300.0, metavar="SECONDS",
+                    help="each benchmark's `generate --time-limit` (default 300: five minutes end to end)")
     bn.add_argument("--phase1", action="store_true",
                     help="only phase 1 (the SOS route); certificates in OUT/phase1/")
     bn.add_argument("--intervals", action="store_true",
