@@ -336,7 +336,8 @@ def test_without_system_the_verdict_says_the_system_came_from_the_file(tmp_path)
                 part[i] = [str(Fraction(x) / 10**6) for x in v]
             else:
                 part[i] = str(Fraction(v) / 10**6)
-    w["boxes"][0]["radius"] = str(Fraction(w["boxes"][0]["radius"]) * 10**6)
+    key = "radius" if "radius" in w["boxes"][0] else "inner_radius"     # S, or a shaped box around it
+    w["boxes"][0][key] = str(Fraction(w["boxes"][0][key]) * 10**6)
     w["mass_lower_bound"] = "99/100"
     tiny = write(tmp_path / "tiny_std.json", cert)
     r = checker_run(tiny)
