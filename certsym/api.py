@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from certsym import checker, generator as G, progress
+from certsym import checker, executor, generator as G, progress
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.io.controller import BNN
@@ -120,13 +120,14 @@ def _diagnosis(system: System, bnn: BNN, seed: int) -> str | None:
             f"{np.round(hit[1], 4).tolist()} (simulation): no certificate can exist for this network")
 
 
-def generate(system_path, output=None, log=G.log_stderr, **options) -> GenerateResult:
+def generate(system_path, output=None, log=G.log_stderr, workers: int = 1, scheduler: str | None = None,
+             **options) -> GenerateResult:
     """Both phases by options['route'] (best, network, sos) and the weight set; checked, and
     written to `output` when given."""
     t0 = time.time()
     opts = _options(options)
     system, bnn = G.load(system_path)
-    with progress.heartbeat(log) as log:
+    with progress.heartbeat(log) as log, executor.using(workers, scheduler):
         try:
             cert = G.both(system, bnn, opts, log)
         except NotCertified as exc:
@@ -137,12 +138,13 @@ def generate(system_path, output=None, log=G.log_stderr, **options) -> GenerateR
         return _result(cert, G.finish(cert, system, out), t0, out)
 
 
-def barrier(system_path, output=None, log=G.log_stderr, **options) -> GenerateResult:
+def barrier(system_path, output=None, log=G.log_stderr, workers: int = 1, scheduler: str | None = None,
+             **options) -> GenerateResult:
     """Phase 1 alone (the paper's route); checked, and written to `output` when given."""
     t0 = time.time()
     opts = _options(options)
     system, bnn = G.load(system_path)
-    with progress.heartbeat(log) as log:
+    with progress.heartbeat(log) as log, executor.using(workers, scheduler):
         cert = G.barrier(system, bnn, opts, log)
         verdict = G.check(cert, system)
     cert["meta"]["system_file"] = str(system.source_path)
@@ -168,7 +170,8 @@ def system_of(cert: dict, given=None, cert_path=None):
     return path
 
 
-def weights(cert_path, system=None, output=None, log=G.log_stderr, **options) -> GenerateResult:
+def weights(cert_path, system=None, output=None, log=G.log_stderr, workers: int = 1, scheduler: str | None = None,
+            **options) -> GenerateResult:
     """Phase 2 on a phase-1 certificate file; checked, and written to `output` when given."""
     t0 = time.time()
     opts = _options(options)
@@ -178,18 +181,21 @@ def weights(cert_path, system=None, output=None, log=G.log_stderr, **options) ->
     if sysobj.sha256 != cert["barrier"]["system"]["sha256"]:
         raise CertsymError(f"{cert_path}: the certificate speaks of other system or weights files "
                            f"than {sysobj.source_path.name} (sha256 differs)")
-    with progress.heartbeat(log) as log:
+    with progress.heartbeat(log) as log, executor.using(workers, scheduler):
         cert = G.weights(cert, sysobj, bnn, opts, log)
         out = None if output is None else Path(output)
         return _result(cert, G.finish(cert, sysobj, out), t0, out)
 
 
-def check(cert_or_path, system=None) -> CheckResult:
+def check(cert_or_path, system=None, workers: int = 1, scheduler: str | None = None) -> CheckResult:
     """The independent checker on a certificate (dict) or file, optionally against its system
-    file (sha256, raw strings, weights)."""
+    file (sha256, raw strings, weights); the cover leaves on workers processes or a scheduler's
+    dask cluster (the verdict is the same)."""
     if not isinstance(cert_or_path, dict):
         cert_or_path = certificate.read(cert_or_path)
-    return CheckResult.of(checker.check_certificate(cert_or_path, None if system is None else str(system)))
+    with executor.using(workers, scheduler) as ex:
+        return CheckResult.of(checker.check_certificate(cert_or_path, None if system is None else str(system),
+                                                        executor=ex))
 
 
 def refute(system_path, radius="mean", output=None, log=G.log_stderr, seed: int = 0,

@@ -42,6 +42,7 @@ def _log(*args) -> None:
 
 
 BARRIER_OPTIONS = ("deg_p", "deg_b", "fit", "taylor_degree", "seed", "deg_b_max", "search_time")
+CLUSTER_OPTIONS = ("workers", "scheduler")
 WEIGHTS_OPTIONS = ("target", "max_boxes", "weight_set", "union_time", "delta", "samples", "seed", "keep_uniform")
 
 
@@ -70,7 +71,7 @@ def cmd_barrier(args) -> int:
 
 def cmd_weights(args) -> int:
     r = api.weights(args.certificate, system=args.system, output=Path(args.output or args.certificate), log=_log,
-                    **_options(args, WEIGHTS_OPTIONS))
+                    **_options(args, WEIGHTS_OPTIONS + CLUSTER_OPTIONS))
     stats = r.certificate["meta"]["phase2"]
     print(f"{r.verdict.system}: {api.summary(r.certificate)}; {stats['cover_leaves']} cover leaves, checked ACCEPT, "
           f"{stats['time_phase2_s']:.1f} s -> {r.path}")
@@ -79,14 +80,24 @@ def cmd_weights(args) -> int:
 
 def cmd_generate(args) -> int:
     r = api.generate(args.system, output=_output(args, args.system), log=_log, route=args.route,
-                     **_options(args, BARRIER_OPTIONS + WEIGHTS_OPTIONS))
+                     **_options(args, BARRIER_OPTIONS + WEIGHTS_OPTIONS + CLUSTER_OPTIONS))
     print(f"{r.verdict.system}: route {r.route}; {api.summary(r.certificate)}; checked ACCEPT -> {r.path}")
     return 0
+
+
+def _cluster_options(p) -> None:
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="processes for the covers: this one and a local dask cluster of N - 1 single-threaded "
+                        "workers (default 1: this process alone, dask not imported); the result is the same")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="also use the dask cluster of this scheduler (tcp://HOST:PORT; start `dask scheduler` "
+                        "and `dask worker ADDRESS` on the machines)")
 
 
 def cmd_check(args) -> int:
     """Certificates and refutation files alike (the checker dispatches on "format")."""
     argv = [args.file] + (["--system", args.system] if args.system else []) + (["--json"] if args.json else [])
+    argv += ["--workers", str(args.workers)] + (["--scheduler", args.scheduler] if args.scheduler else [])
     return checker.main(argv)
 
 
@@ -289,12 +300,14 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--system", default=None,
                    help="its system file (default: the one the certificate names, found relative to it)")
     _weights_options(w)
+    _cluster_options(w)
     w.add_argument("--seed", type=int, default=0, help="seed of the sampled boxes (default 0)")
     w.add_argument("-o", "--output", default=None, help="the certificate file (default: overwrite the certificate)")
     w.set_defaults(func=cmd_weights)
     g = sub.add_parser("generate", help="phase 1 and phase 2")
     _barrier_options(g)
     _weights_options(g)
+    _cluster_options(g)
     g.add_argument("--route", default="best", choices=["best", "network", "sos"],
                    help="network: B searched against the network; sos: the paper's B for "
                         "p +- gamma; best (default): both, keep the larger mass (a route that cannot beat "
@@ -306,6 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also confirm it speaks of this system file (without it, the system is taken from "
                         "the file and not verified)")
     c.add_argument("--json", action="store_true", help="print the verdict as JSON on stdout (masses as fractions)")
+    _cluster_options(c)
     c.set_defaults(func=cmd_check)
     lx = sub.add_parser("latex", help="paper-appendix LaTeX of a certificate")
     lx.add_argument("certificate", help="a certificate file")

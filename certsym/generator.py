@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 from fractions import Fraction
 from pathlib import Path
 
-from certsym import checker, progress
+from certsym import checker, executor, progress
 from certsym.checker.network import decimal_down, mass_text
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
@@ -199,7 +199,8 @@ def _check_progress(done: int, total: int, what: str) -> None:
 def check(cert: dict, system: System) -> dict:
     """The independent checker's verdict against the system file; NotCertified on REJECT."""
     progress.phase("the independent check")
-    verdict = checker.check_certificate(cert, str(system.source_path), progress=_check_progress)
+    verdict = checker.check_certificate(cert, str(system.source_path), progress=_check_progress,
+                                        executor=executor.current())
     if verdict["verdict"] != "ACCEPT":
         raise NotCertified(f"{system.name}: the certificate fails its own check "
                            f"({'; '.join(verdict['reasons'][:3])}); nothing written")

@@ -15,8 +15,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "certsym"
 CHECKER_LIBS = {"sympy", "mpmath", "flint", "numpy"}
-LAZY_OK = {"torch", "matplotlib"}            # optional heavy libraries, imported where used
-GENERATOR = ("certsym.errors", "certsym.version", "certsym.lazy", "certsym.progress", "certsym.generator", "certsym.io",
+LAZY_OK = {"torch", "matplotlib", "distributed"}   # optional heavy libraries, imported where used
+CHECKER_OPTIONAL = {"certsym.checker.distributed": {"distributed"}}   # the checker's one optional import
+GENERATOR = ("certsym.errors", "certsym.executor", "certsym.version", "certsym.lazy", "certsym.progress", "certsym.generator", "certsym.io",
              "certsym.poly", "certsym.phase1", "certsym.phase2", "certsym.routes")
 
 
@@ -131,9 +132,12 @@ def test_the_checker_imports_only_itself_and_its_libraries():
         if not name.startswith("certsym.checker"):
             continue
         assert not dynamic, f"{name}: dynamic import {dynamic}"
+        optional = CHECKER_OPTIONAL.get(name, set())
         assert not local, f"{name}: function-level import {local}"
         for m in imports:
             top = m.split(".")[0]
+            if top in optional:
+                continue
             if top == "certsym":
                 assert m.startswith("certsym.checker"), f"{name} imports {m}"
             else:
@@ -165,7 +169,7 @@ def test_no_private_imports_and_no_hidden_function_level_imports():
 
 BLOCKER = """
 import sys
-BLOCKED = ("torch", "cvxpy", "scipy", "clarabel", "matplotlib", "tqdm")
+BLOCKED = ("torch", "cvxpy", "scipy", "clarabel", "matplotlib", "tqdm", "dask", "distributed")
 class Block:
     def find_spec(self, name, path=None, target=None):
         if name.split(".")[0] in BLOCKED:
@@ -188,7 +192,7 @@ print("isolated ACCEPT")
 
 
 def test_the_checker_runs_without_the_generators_libraries():
-    """torch, cvxpy, scipy, clarabel, matplotlib (and tqdm) blocked: the checker still imports
+    """torch, cvxpy, scipy, clarabel, matplotlib (and tqdm, dask, distributed) blocked: the checker still imports
     and accepts a committed certificate (certsym/__init__ loads the API only on use)."""
     r = subprocess.run([sys.executable, "-c", BLOCKER, str(ROOT / "certificates" / "pendulum_all.json"),
                         str(ROOT / "examples" / "benchmarks" / "pendulum_all.toml")],

@@ -26,9 +26,35 @@ ARB_PRECS = (53, 4096)  # the arb working precisions a refutation may ask for (b
 MAX_ORDER = 60  # largest Taylor order of a refutation step (its power series have MAX_ORDER + 1 terms)
 MAX_EXP = 100_000  # binary exponents of arb end points beyond this count as overflow
 
-iadd, isub, imul, ipow = libmpi.mpi_add, libmpi.mpi_sub, libmpi.mpi_mul, libmpi.mpi_pow_int
+iadd, isub, ipow = libmpi.mpi_add, libmpi.mpi_sub, libmpi.mpi_pow_int
 ZERO = (libmp.fzero, libmp.fzero)
 ONE = (libmp.fone, libmp.fone)
+_mul, _lt, FLOOR, CEIL = libmp.mpf_mul, libmp.mpf_lt, libmp.round_floor, libmp.round_ceiling
+
+
+def imul(x: tuple, y: tuple, prec: int = IV_PREC) -> tuple:
+    """[a, b] * [c, d] with the lower end rounded down and the upper up: mpmath's mpi_mul, its
+    case analysis read from the sign bits of finite raw mpf (sign, man, exp, bc), bc >= 0 (the
+    same values: each end is the rounded product of the end points mpi_mul picks; a rounded
+    min is the min of the rounded products). An infinite or nan end (bc < 0): mpi_mul itself."""
+    a, b = x
+    c, d = y
+    if a[3] < 0 or b[3] < 0 or c[3] < 0 or d[3] < 0:
+        return libmpi.mpi_mul(x, y, prec)
+    if not a[0]:                         # 0 <= a <= b
+        if not c[0]:
+            return _mul(a, c, prec, FLOOR), _mul(b, d, prec, CEIL)
+        return _mul(b, c, prec, FLOOR), _mul(b if not d[0] else a, d, prec, CEIL)
+    if b[0] or not b[1]:                 # a <= b <= 0
+        if not c[0]:
+            return _mul(a, d, prec, FLOOR), _mul(b, c, prec, CEIL)
+        return _mul(a if not d[0] else b, d, prec, FLOOR), _mul(a, c, prec, CEIL)
+    if not c[0]:                         # a < 0 < b, 0 <= c <= d
+        return _mul(a, d, prec, FLOOR), _mul(b, d, prec, CEIL)
+    if d[0] or not d[1]:                 # a < 0 < b, c <= d <= 0
+        return _mul(b, c, prec, FLOOR), _mul(a, c, prec, CEIL)
+    lo, lo2, hi, hi2 = _mul(a, d, prec, FLOOR), _mul(b, c, prec, FLOOR), _mul(a, c, prec, CEIL), _mul(b, d, prec, CEIL)
+    return (lo if _lt(lo, lo2) else lo2), (hi2 if _lt(hi, hi2) else hi)
 GUARD = libmp.from_int(EXP_GUARD)
 
 
@@ -86,14 +112,18 @@ def midpoint(x: tuple):
 def mean_value_form(fc: tuple, G: list, X: list, C: list) -> tuple:
     """fc + sum_k G_k (X_k - C_k): with fc enclosing f(c) and G_k enclosing df/dx_k on X (or
     its Clarke generalized gradient), this encloses f on X (docs/CERTIFICATE.md, proof A)."""
-    for g, x, c in zip(G, X, C):
-        fc = iadd(fc, imul(g, isub(x, c, IV_PREC), IV_PREC), IV_PREC)
-    return fc
+    return idot(fc, [(g, isub(x, c, IV_PREC)) for g, x, c in zip(G, X, C)])
 
 
 def relu(z: tuple) -> tuple:
     a, b = z
     return (a if libmp.mpf_sign(a) >= 0 else libmp.fzero, b if libmp.mpf_sign(b) >= 0 else libmp.fzero)
+
+
+def hull0(z: tuple) -> tuple:
+    """The hull of z and 0, i.e. [0, 1] * z (exact)."""
+    a, b = z
+    return (a if libmp.mpf_sign(a) < 0 else libmp.fzero, b if libmp.mpf_sign(b) > 0 else libmp.fzero)
 
 
 def drelu(z: tuple) -> tuple:
@@ -203,6 +233,83 @@ class Space:
 # all terms (the same value as term by term). Other performance-only choices are marked
 # `kernel:` where they stand (network.py: zero products skipped; cover.py: Hessian, order).
 
+MAX_SHIFT = 2048  # idot: alignments beyond this many bits take the rounded path instead
+
+
+def _rounded_dot(init: tuple, pairs: list) -> tuple:
+    acc = init
+    for x, y in pairs:
+        acc = iadd(acc, imul(x, y), IV_PREC)
+    return acc
+
+
+def idot(init: tuple, pairs) -> tuple:
+    """init + sum of x * y over the interval pairs, each end accumulated exactly and rounded
+    outward once at IV_PREC bits (libmp.from_man_exp, floor and ceiling). The end points of each
+    product are the ones imul picks (same case analysis, on the sign bits of finite raw mpf
+    (sign, man, exp, bc)), multiplied exactly (man * man, exp + exp). So the result contains the
+    exact range, and lies inside the term-by-term imul/iadd result (docs/CERTIFICATE.md,
+    Arithmetic). Infinite or nan ends (bc < 0), or an alignment beyond MAX_SHIFT bits: the
+    term-by-term result instead."""
+    pairs = pairs if isinstance(pairs, list) else list(pairs)
+    a, b = init
+    if a[3] < 0 or b[3] < 0:
+        return _rounded_dot(init, pairs)
+    lm, le = (-a[1] if a[0] else a[1]), a[2]
+    hm, he = (-b[1] if b[0] else b[1]), b[2]
+    for (a, b), (c, d) in pairs:
+        if a[3] < 0 or b[3] < 0 or c[3] < 0 or d[3] < 0:
+            return _rounded_dot(init, pairs)
+        if not a[0]:                         # 0 <= a <= b
+            if not c[0]:
+                p, q, r, t = a, c, b, d
+            else:
+                p, q, r, t = b, c, (b if not d[0] else a), d
+        elif b[0] or not b[1]:               # a <= b <= 0
+            if not c[0]:
+                p, q, r, t = a, d, b, c
+            else:
+                p, q, r, t = (a if not d[0] else b), d, a, c
+        elif not c[0]:                       # a < 0 < b, 0 <= c
+            p, q, r, t = a, d, b, d
+        elif d[0] or not d[1]:               # a < 0 < b, d <= 0
+            p, q, r, t = b, c, a, c
+        else:                                # both contain 0 inside: compare exact products
+            p, q = (a, d) if libmp.mpf_le(_mul(a, d), _mul(b, c)) else (b, c)
+            r, t = (b, d) if libmp.mpf_le(_mul(a, c), _mul(b, d)) else (a, c)
+        m = p[1] * q[1]                      # lower end += p * q exactly
+        if m:
+            e = p[2] + q[2]
+            if p[0] != q[0]:
+                m = -m
+            if not lm:
+                lm, le = m, e
+            elif e >= le:
+                if e - le > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                lm += m << (e - le)
+            else:
+                if le - e > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                lm, le = (lm << (le - e)) + m, e
+        m = r[1] * t[1]                      # upper end += r * t exactly
+        if m:
+            e = r[2] + t[2]
+            if r[0] != t[0]:
+                m = -m
+            if not hm:
+                hm, he = m, e
+            elif e >= he:
+                if e - he > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                hm += m << (e - he)
+            else:
+                if he - e > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                hm, he = (hm << (he - e)) + m, e
+    return libmp.from_man_exp(lm, le, IV_PREC, FLOOR), libmp.from_man_exp(hm, he, IV_PREC, CEIL)
+
+
 class Powers:
     """The power ranges X_i^k one leaf test needs (mpi_pow_int: exact, even powers >= 0)."""
 
@@ -227,14 +334,15 @@ def iv_poly(poly, powers: Powers) -> list:
 
 
 def iv_eval(terms: list, pw: list) -> tuple:
-    """Natural interval extension: the terms ((c * X_i1^k1) * X_i2^k2) * ... summed in order."""
-    acc = None
+    """Natural interval extension: the terms ((c * X_i1^k1) * X_i2^k2) * ... summed (idot: the
+    last product of each term and the sum exact, rounded once)."""
+    pairs = []
     for c, slots in terms:
         t = c
-        for s in slots:
+        for s in slots[:-1]:
             t = imul(t, pw[s], IV_PREC)
-        acc = t if acc is None else iadd(acc, t, IV_PREC)
-    return ZERO if acc is None else acc
+        pairs.append((t, pw[slots[-1]] if slots else ONE))
+    return idot(ZERO, pairs)
 
 
 # ------------------------------------------------------------------ arb balls

@@ -6,7 +6,7 @@ import re
 
 import mpmath.libmp as libmp
 
-from .arithmetic import (IV_PREC, ZERO, Powers, frac, iadd, imul, isub, iv_eval, iv_poly, mean_value_form,
+from .arithmetic import (IV_PREC, ZERO, Powers, frac, iadd, idot, isub, iv_eval, iv_poly, mean_value_form,
                          midpoint, rat_interval, span_interval)
 from .limits import MAX_LEAVES, at_most
 from .network import Network, iv_forward, iv_jacobian, iv_network, iv_preactivations
@@ -47,14 +47,12 @@ class LeafTests:
 
     def affine(self, pw: list) -> tuple:
         """A = sum_i D_i (F0_i + R0_i), Bb = sum_i D_i (F1_i + R1_i), and the parts."""
-        A, Bb, D, F0s, F1s = ZERO, ZERO, [], [], []
+        D, F0s, F1s = [], [], []
         for dB, F0, F1, R0, R1 in self.parts:
             D.append(iv_eval(dB, pw))
-            F0s.append(iadd(iv_eval(F0, pw), R0, IV_PREC))
-            F1s.append(iadd(iv_eval(F1, pw), R1, IV_PREC))
-            A = iadd(A, imul(D[-1], F0s[-1], IV_PREC), IV_PREC)
-            Bb = iadd(Bb, imul(D[-1], F1s[-1], IV_PREC), IV_PREC)
-        return A, Bb, D, F0s, F1s
+            F0s.append(iadd(iv_eval(F0, pw), R0, IV_PREC) if R0 != ZERO else iv_eval(F0, pw))  # kernel: + [0, 0]
+            F1s.append(iadd(iv_eval(F1, pw), R1, IV_PREC) if R1 != ZERO else iv_eval(F1, pw))
+        return idot(ZERO, zip(D, F0s)), idot(ZERO, zip(D, F1s)), D, F0s, F1s
 
     def cond_mean_value(self, X, Wiv, pw, Bb, D, F0s, F1s, U, pre):
         """Lower end of the mean-value form of A + Bb*pi at the midpoint (docs/CERTIFICATE.md)."""
@@ -63,27 +61,30 @@ class LeafTests:
         J = iv_jacobian(self.N, Wiv, X, pre)
         hessian, G = {}, []      # kernel: d2B/dx_i dx_k = d2B/dx_k dx_i, each evaluated once
         for k, row in enumerate(self.second):
-            dA = dBb = ZERO
+            dA, dBb = [], []
             for i, (ddB, dF0, dF1) in enumerate(row):
                 if (i, k) not in hessian:
                     hessian[(i, k)] = hessian[(k, i)] = iv_eval(ddB, pw)
                 H = hessian[(i, k)]
-                dA = iadd(dA, iadd(imul(H, F0s[i], IV_PREC), imul(D[i], iv_eval(dF0, pw), IV_PREC), IV_PREC), IV_PREC)
-                dBb = iadd(dBb, iadd(imul(H, F1s[i], IV_PREC), imul(D[i], iv_eval(dF1, pw), IV_PREC), IV_PREC),
-                           IV_PREC)
-            G.append(iadd(iadd(dA, imul(dBb, U, IV_PREC), IV_PREC), imul(Bb, J[k], IV_PREC), IV_PREC))
-        return mean_value_form(iadd(Ac, imul(Bc, iv_forward(self.N, Wiv, C), IV_PREC), IV_PREC), G, X, C)[0]
+                dA += [(H, F0s[i]), (D[i], iv_eval(dF0, pw))]
+                dBb += [(H, F1s[i]), (D[i], iv_eval(dF1, pw))]
+            G.append(idot(ZERO, dA + [(idot(ZERO, dBb), U), (Bb, J[k])]))
+        return mean_value_form(idot(Ac, [(Bc, iv_forward(self.N, Wiv, C))]), G, X, C)[0]
 
-    def B_range(self, X: list) -> tuple:
-        """B(X): the natural extension intersected with the mean-value form at the midpoint."""
-        lo, hi = iv_eval(self.B, self.pB.compute(X))
+    def B_range(self, X: list, natural: tuple | None = None) -> tuple:
+        """B(X): the natural extension (given, or computed) intersected with the mean-value form
+        at the midpoint."""
+        lo, hi = natural or iv_eval(self.B, self.pB.compute(X))
         C, D = [(m, m) for m in map(midpoint, X)], self.pD.compute(X)
         mv = mean_value_form(iv_eval(self.B, self.pB.compute(C)), [iv_eval(d, D) for d in self.dB], X, C)
         return (lo if libmp.mpf_ge(lo, mv[0]) else mv[0]), (hi if libmp.mpf_le(hi, mv[1]) else mv[1])
 
     def check(self, reason: str, X: list, Wiv) -> str | None:
         if reason in ("B>0", "B<0"):
-            lo, hi = self.B_range(X)
+            lo, hi = natural = iv_eval(self.B, self.pB.compute(X))
+            # kernel: the cheapest discharge first; the intersection only raises lo and lowers hi
+            if not (libmp.mpf_sign(lo) > 0 if reason == "B>0" else libmp.mpf_sign(hi) < 0):
+                lo, hi = self.B_range(X, natural)
             if reason == "B>0":
                 return None if libmp.mpf_sign(lo) > 0 else f"lower(B(X)) = {libmp.to_str(lo, 8)} is not > 0"
             return None if libmp.mpf_sign(hi) < 0 else f"upper(B(X)) = {libmp.to_str(hi, 8)} is not < 0"
@@ -97,7 +98,7 @@ class LeafTests:
         U = iv_forward(self.N, Wiv, X, pre)
         if reason == "cond":
             A, Bb, D, F0s, F1s = self.affine(pw)
-            lo = iadd(A, imul(Bb, U, IV_PREC), IV_PREC)[0]
+            lo = idot(A, [(Bb, U)])[0]
             if libmp.mpf_sign(lo) > 0:
                 return None
             mv = self.cond_mean_value(X, Wiv, pw, Bb, D, F0s, F1s, U, pre)
@@ -121,31 +122,37 @@ def parse_cover(v, bbox, n: int, n_lie: int, target: str, what: str) -> list:
     nodes = lst(v["nodes"], f"{what}.nodes")
     stack, leaves = [tuple((a, b) + span_interval(a, b) for a, b in root)], []
     ok_reasons = {"B>0", "B<0", "cond" if target == "state-wise" else "tube"}
+    points, reasons = {}, set()   # kernel: each distinct split string and reason read once
     for k, node in enumerate(nodes):
-        w = f"{what}.nodes[{k}]"
+        w = lambda: f"{what}.nodes[{k}]"  # noqa: E731
         if not stack:
-            raise Malformed(f"{w}: the tree is already complete ({len(nodes) - k} nodes too many)")
+            raise Malformed(f"{w()}: the tree is already complete ({len(nodes) - k} nodes too many)")
         box = stack.pop()
         if not isinstance(node, list) or not node or node[0] not in ("s", "l"):
-            raise Malformed(f"{w}: expected [\"s\", dim, \"at\"] or [\"l\", reason], got {node!r:.80}")
+            raise Malformed(f"{w()}: expected [\"s\", dim, \"at\"] or [\"l\", reason], got {node!r:.80}")
         if node[0] == "s":
-            _, d, at = lst(node, w, 3)
-            d = integer(d, f"{w} dimension", 0, n - 1)
-            at = rat(at, f"{w} split point")
+            _, d, at = lst(node, w(), 3) if len(node) != 3 else node
+            if type(d) is not int or not 0 <= d < n:
+                integer(d, f"{w()} dimension", 0, n - 1)
+            if type(at) is not str or at not in points:
+                q = rat(at, f"{w()} split point")
+                points[at] = (q, rat_interval(q))
+            at, ia = points[at]
             a, b, ra, rb = box[d]
             if not a < at < b:
-                raise Malformed(f"{w}: split point {at} not inside ({a}, {b}) in coordinate {d}")
-            ia = rat_interval(at)
+                raise Malformed(f"{w()}: split point {at} not inside ({a}, {b}) in coordinate {d}")
             stack.append(box[:d] + ((at, b, ia[0], rb),) + box[d + 1:])  # right, taken second
             stack.append(box[:d] + ((a, at, ra, ia[1]),) + box[d + 1:])
         else:
-            _, reason = lst(node, w, 2)
-            if not isinstance(reason, str) or not REASON.fullmatch(reason):
-                raise Malformed(f"{w}: unknown reason {reason!r:.80}")
-            if reason.startswith("out:") and int(reason[4:]) >= n_lie:
-                raise Malformed(f"{w}: {reason}: the Lie region has {n_lie} inequalities")
-            if not reason.startswith("out:") and reason not in ok_reasons:
-                raise Malformed(f"{w}: reason {reason!r} is not allowed with target {target!r}")
+            _, reason = lst(node, w(), 2) if len(node) != 2 else node
+            if type(reason) is not str or reason not in reasons:
+                if not isinstance(reason, str) or not REASON.fullmatch(reason):
+                    raise Malformed(f"{w()}: unknown reason {reason!r:.80}")
+                if reason.startswith("out:") and int(reason[4:]) >= n_lie:
+                    raise Malformed(f"{w()}: {reason}: the Lie region has {n_lie} inequalities")
+                if not reason.startswith("out:") and reason not in ok_reasons:
+                    raise Malformed(f"{w()}: reason {reason!r} is not allowed with target {target!r}")
+                reasons.add(reason)
             leaves.append((box, reason))
     if stack:
         raise Malformed(f"{what}.nodes: the tree is incomplete ({len(stack)} subtrees missing)")
@@ -163,25 +170,48 @@ def count_leaves(boxes: list) -> int:
     return total
 
 
-def check_cover(P: Problem, N: Network, tests: LeafTests, b: int, box: dict, lo: list, hi: list,
-                progress=None, done: int = 0, total: int = 0) -> list:
-    """Every leaf of weights.boxes[b].cover holds for the weight box [lo, hi]; progress(leaves
-    checked, total, what) now and then (done: the leaves of the boxes before)."""
-    wb, out = f"weights.boxes[{b}]", []
-    leaves = parse_cover(box["cover"], P.bbox, P.S.n, len(P.lie[0]), tests.target, f"{wb}.cover")
+CHUNK = 1024  # leaves per chunk of work (fixed: the chunks do not depend on the workers)
+
+
+def check_chunk(tests: LeafTests, chunk: tuple) -> tuple:
+    """(first, leaves checked, [(k, why)]) for chunk = (first, Wiv, [(k, reason, X)]): the leaf
+    tests of one chunk, at most LEAF_FAILURES failures (pure: the same answer wherever it runs)."""
+    first, Wiv, items = chunk
+    failures, count = [], 0
+    for k, reason, X in items:
+        count += 1
+        why = tests.check(reason, X, Wiv)
+        if why is not None:
+            failures.append((k, why))
+            if len(failures) == LEAF_FAILURES:
+                break
+    return first, count, failures
+
+
+def cover_chunks(P: Problem, N: Network, tests: LeafTests, b: int, box: dict, lo: list, hi: list) -> tuple:
+    """The leaves of weights.boxes[b].cover for the weight box [lo, hi], and their chunks."""
+    leaves = parse_cover(box["cover"], P.bbox, P.S.n, len(P.lie[0]), tests.target, f"weights.boxes[{b}].cover")
     Wiv = iv_network(N, lo, hi)
     # kernel: the cheap reasons (one polynomial) first, then those with the network
     order = sorted(range(len(leaves)), key=lambda k: leaves[k][1] in ("cond", "tube"))
-    for count, k in enumerate(order, 1):
-        if progress is not None and count % 512 == 0:
-            progress(done + count, total, f"{wb}.cover")
-        X, reason = leaves[k]
-        why = tests.check(reason, [(c[2], c[3]) for c in X], Wiv)
-        if why is not None:
-            text = ", ".join(f"[{float(a):.6g}, {float(b):.6g}]" for a, b, _, _ in X)
-            out.append(f"{wb}.cover: leaf {k} ({reason!r}) on [{text}] fails: {why}")
+    items = [(k, leaves[k][1], [(c[2], c[3]) for c in leaves[k][0]]) for k in order]
+    return leaves, [(i, Wiv, items[i:i + CHUNK]) for i in range(0, len(items), CHUNK)]
+
+
+def cover_reasons(b: int, leaves: list, chunks: list, answers: list) -> list:
+    """The reasons of one box from the answers of its chunks, in chunk order: every leaf must
+    have been checked (each chunk answered for all of its leaves, or stopped at a failure)."""
+    wb, out, stopped = f"weights.boxes[{b}]", [], False
+    for (first, _, items), (got, count, failures) in zip(chunks, answers, strict=True):
+        if got != first or not (count == len(items) or len(failures) == LEAF_FAILURES and count <= len(items)):
+            raise RuntimeError(f"{wb}.cover: chunk {first} answered for the wrong leaves")  # not with a sound executor
+        stopped |= count < len(items)
+        for k, why in failures:
             if len(out) == LEAF_FAILURES:
-                out.append(f"{wb}.cover: stopped after {LEAF_FAILURES} failing leaves "
-                           f"({len(leaves) - count} leaves not checked)")
+                stopped = True
                 break
+            text = ", ".join(f"[{float(a):.6g}, {float(b):.6g}]" for a, b, _, _ in leaves[k][0])
+            out.append(f"{wb}.cover: leaf {k} ({leaves[k][1]!r}) on [{text}] fails: {why}")
+    if stopped:
+        out.append(f"{wb}.cover: stopped after {LEAF_FAILURES} failing leaves (the others are not reported)")
     return out

@@ -10,7 +10,7 @@ from fractions import Fraction
 
 import flint
 
-from .arithmetic import (IV_PREC, MASS_PREC, ZERO, arb_exact, arb_precision, arb_q, drelu, iadd, imul, rat_interval,
+from .arithmetic import (IV_PREC, MASS_PREC, ZERO, idot, arb_exact, arb_precision, arb_q, drelu, iadd, imul, rat_interval,
                          relu, span_interval)
 from .limits import MAX_BOXES, MAX_UNITS, at_most
 from .values import Malformed, dct, lst, rat
@@ -143,6 +143,9 @@ def iv_network(N: Network, lo: list, hi: list) -> dict:
     if N.fixed is not None:
         out["mW"] = [[rat_interval(q) for q in row] for row in N.fixed[0]]
         out["mb"] = [rat_interval(q) for q in N.fixed[1]]
+    else:  # kernel: the products [W1_j] W0_kj of iv_jacobian, once per weight box
+        H = len(out["b_0"])
+        out["W1W0"] = [[imul(out["W_1"][j], out["W_0"][k * H + j], IV_PREC) for j in range(H)] for k in range(N.n_in)]
     return out
 
 
@@ -151,31 +154,19 @@ def iv_preactivations(N: Network, Wiv: dict, X: list) -> tuple:
     b0_j + sum_i h0_i W0_ij of the hidden layer, h0 = relu(z0) or x."""
     z0, h0 = None, X
     if N.fixed is not None:
-        z0 = []
-        for k, z in enumerate(Wiv["mb"]):
-            for i, x in enumerate(X):
-                z = iadd(z, imul(x, Wiv["mW"][i][k], IV_PREC), IV_PREC)
-            z0.append(z)
+        mW = Wiv["mW"]
+        z0 = [idot(z, [(x, mW[i][k]) for i, x in enumerate(X)]) for k, z in enumerate(Wiv["mb"])]
         h0 = [relu(z) for z in z0]
     W0, b0 = Wiv["W_0"], Wiv["b_0"]
-    H, z1 = len(b0), []
-    for j in range(H):
-        z = b0[j]
-        for i, h in enumerate(h0):
-            z = iadd(z, imul(h, W0[i * H + j], IV_PREC), IV_PREC)
-        z1.append(z)
+    H = len(b0)
+    z1 = [idot(b0[j], [(h, W0[i * H + j]) for i, h in enumerate(h0)]) for j in range(H)]
     return z0, z1
 
 
 def iv_forward(N: Network, Wiv: dict, X: list, pre=None) -> tuple:
     """U = b1 + sum_j relu(z1_j) W1_j over the leaf X and the weight box."""
     _, z1 = pre or iv_preactivations(N, Wiv, X)
-    U = Wiv["b_1"][0]
-    for z, w1 in zip(z1, Wiv["W_1"]):
-        h = relu(z)
-        if h != ZERO:  # kernel: adding the product 0 would give U again
-            U = iadd(U, imul(h, w1, IV_PREC), IV_PREC)
-    return U
+    return idot(Wiv["b_1"][0], [(relu(z), w1) for z, w1 in zip(z1, Wiv["W_1"])])
 
 
 def iv_jacobian(N: Network, Wiv: dict, X: list, pre=None) -> list:
@@ -183,21 +174,12 @@ def iv_jacobian(N: Network, Wiv: dict, X: list, pre=None) -> list:
     box: the chain rule through both layers with relu' in drelu (proof A)."""
     n = len(X)
     z0, z1 = pre or iv_preactivations(N, Wiv, X)
+    if z0 is None:  # d h0_i / d x_k is 1 for i = k, else 0: T_jk = W0_kj
+        # kernel: (r [W1_j]) W0_kj is P_kj for r = [1, 1], its hull with 0, r P_kj, for r = [0, 1]
+        r = [drelu(z) for z in z1]
+        return [idot(ZERO, [(r[j], p) for j, p in enumerate(P_k)]) for P_k in Wiv["W1W0"]]
     W0, W1, H = Wiv["W_0"], Wiv["W_1"], len(z1)
-    if z0 is not None:           # d h0_q / d x_k = relu'(z0_q) mW_kq
-        dh0 = [[imul(drelu(z), Wiv["mW"][k][q], IV_PREC) for k in range(n)] for q, z in enumerate(z0)]
-    J = [ZERO] * n
-    for j, z in enumerate(z1):
-        r = drelu(z)
-        if r == ZERO:            # kernel: the unit contributes exactly 0
-            continue
-        gain = imul(r, W1[j], IV_PREC)
-        for k in range(n):
-            if z0 is None:       # d h0_i / d x_k is 1 for i = k, else 0
-                t = W0[k * H + j]
-            else:
-                t = ZERO
-                for q in range(len(z0)):
-                    t = iadd(t, imul(dh0[q][k], W0[q * H + j], IV_PREC), IV_PREC)
-            J[k] = iadd(J[k], imul(gain, t, IV_PREC), IV_PREC)
-    return J
+    dh0 = [[imul(drelu(z), Wiv["mW"][k][q], IV_PREC) for k in range(n)] for q, z in enumerate(z0)]  # relu'(z0_q) mW_kq
+    gains = [(j, imul(drelu(z), W1[j], IV_PREC)) for j, z in enumerate(z1)]
+    return [idot(ZERO, [(g, idot(ZERO, [(dh0[q][k], W0[q * H + j]) for q in range(len(z0))]))
+                        for j, g in gains if g != ZERO]) for k in range(n)]   # kernel: a unit with relu' = 0 adds 0

@@ -17,7 +17,8 @@ import time
 from fractions import Fraction
 
 from . import problem, refutation
-from .cover import LeafTests, check_cover, count_leaves
+from .cover import LeafTests, check_chunk, count_leaves, cover_chunks, cover_reasons
+from .distributed import Executor
 from .files import read_file, read_json
 from .limits import MAX_TOML_BYTES, Work
 from .models import check_models
@@ -32,8 +33,9 @@ SCHEMA_VERSIONS = (1, 2)  # 2 = 1 + barrier.level_set
 
 
 def check_weights(cert, P: problem.Problem, reasons: list, info: dict, work: Work, npz: bytes | None = None,
-                  progress=None) -> None:
-    """Phase 2: network (and NPZ), weight boxes, one cover per box, the Gaussian mass."""
+                  progress=None, executor=None) -> None:
+    """Phase 2: network (and NPZ), weight boxes, one cover per box (its leaves in fixed chunks,
+    run by the executor, distributed.py, or here), the Gaussian mass."""
     w = dct(cert["weights"], "weights", ("target", "network", "bayes_index", "boxes", "mass_lower_bound"))
     boxes = lst(w["boxes"], "weights.boxes")
     first = boxes[0] if boxes and isinstance(boxes[0], dict) else {}
@@ -55,10 +57,14 @@ def check_weights(cert, P: problem.Problem, reasons: list, info: dict, work: Wor
     tests = LeafTests(P, N, target)
     total = count_leaves(boxes)   # every limit before the first leaf test
     work.spend("cover", total * tests.ops, f"weights: {total} cover leaves")
-    done = 0
-    for b, (lo, hi) in enumerate(parsed):
-        reasons += check_cover(P, N, tests, b, boxes[b], lo, hi, progress=progress, done=done, total=total)
-        done += count_leaves([boxes[b]])
+    covers = [cover_chunks(P, N, tests, b, boxes[b], lo, hi) for b, (lo, hi) in enumerate(parsed)]
+    chunks = [c for _, cs in covers for c in cs]
+    sizes = [len(c[2]) for c in chunks]
+    tick = None if progress is None else (lambda done, n: progress(sum(sizes[:done]), total, "weights: cover"))
+    answers = (executor or Executor()).map(check_chunk, tests, chunks, tick)
+    for b, (leaves, cs) in enumerate(covers):
+        reasons += cover_reasons(b, leaves, cs, answers[:len(cs)])
+        answers = answers[len(cs):]
     bound = mass_lower(N, parsed)
     info["mass_recomputed"] = decimal_down(bound)
     if claim > 0 and claim > bound:
@@ -89,7 +95,7 @@ def _header(cert, info: dict) -> None:
         info["system"] = barrier["system"]["name"]
 
 
-def _check(cert, system_path, reasons: list, info: dict, progress) -> None:
+def _check(cert, system_path, reasons: list, info: dict, progress, executor) -> None:
     _header(cert, info)
     work = Work()
     P = problem.build(cert)
@@ -99,21 +105,23 @@ def _check(cert, system_path, reasons: list, info: dict, progress) -> None:
     reasons += check_models(P, work)
     reasons += check_claims(P, cert["barrier"]["claims"], work)
     if "weights" in cert:
-        check_weights(cert, P, reasons, info, work, npz, progress)
+        check_weights(cert, P, reasons, info, work, npz, progress, executor)
 
 
-def check_certificate(cert: dict, system_path: str | None = None, progress=None) -> dict:
+def check_certificate(cert: dict, system_path: str | None = None, progress=None, executor=None) -> dict:
     """Check a parsed certificate; never raises. Returns verdict, system, system_verified (the
     certificate was compared with the system file system_path), gamma, reasons,
     mass_lower_bound (the claim, on ACCEPT), box_radius (of boxes[0]) and mass_recomputed.
-    progress(done, total, what), if given, is called now and then during the cover checks."""
+    progress(done, total, what), if given, is called now and then during the cover checks.
+    executor: a distributed.Executor for the cover leaves (None: this process alone); the
+    verdict and reasons do not depend on it."""
     reasons: list = []
     info = {"system": "?", "gamma": "?", "box_radius": None, "box_kind": None, "mass_recomputed": None,
             "mass_claim": None}
     try:
         if isinstance(cert, Malformed):  # the file could not be read
             raise cert
-        _check(cert, system_path, reasons, info, progress)
+        _check(cert, system_path, reasons, info, progress, executor)
     except Malformed as exc:
         reasons.append(str(exc))
     except Exception as exc:  # a malformed certificate must never crash the checker
@@ -153,7 +161,23 @@ def main(argv=None) -> int:
     ap.add_argument("--system", metavar="TOML", help="the system file the file must be about "
                     "(without it, the system is taken from the file itself and not verified)")
     ap.add_argument("--json", action="store_true", help="print the verdict as JSON (on stdout)")
+    ap.add_argument("--workers", type=int, default=1, metavar="N",
+                    help="check the cover leaves in N processes: this one and a local dask cluster of N - 1 "
+                         "workers (default 1: this process alone, dask not imported)")
+    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="check the cover leaves on the dask cluster of this scheduler (tcp://HOST:PORT) too")
     args = ap.parse_args(argv)
+    if args.workers < 1:
+        print(f"certsym check: error: --workers must be at least 1, got {args.workers}", file=sys.stderr)
+        return 2
+    executor = Executor(args.workers, args.scheduler)  # started now, in the background
+    try:
+        return _main(args, executor)
+    finally:
+        executor.close()
+
+
+def _main(args, executor) -> int:
     try:
         doc = read_json(args.file, "certificate file")
         if args.system is not None:
@@ -168,7 +192,7 @@ def main(argv=None) -> int:
         result = refutation.check_refutation(doc, args.system)
         good, line = "REFUTED", refutation.summary(result)
     else:
-        result = check_certificate(doc, args.system, progress=Progress())
+        result = check_certificate(doc, args.system, progress=Progress(), executor=executor)
         good, line = "ACCEPT", _accept_line(result)
     where = ("(system verified against " + shown(args.system) + ")" if result["system_verified"] else
              "(system taken from the file, not verified against a system file: pass --system)")

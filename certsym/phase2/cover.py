@@ -8,12 +8,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from certsym import progress
+from certsym import executor, progress
 from certsym.errors import CertsymError
 from certsym.phase2.intervals import float_down, float_up
 from certsym.phase2.leaf_tests import LeafTests
 from certsym.phase2.network_bounds import WeightBox
 from certsym.poly import polynomial as P
+
+
+CHUNK_ROWS = 4096   # boxes per chunk of a level (fixed: the chunks do not depend on the workers)
 
 
 @dataclass
@@ -45,7 +48,7 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     while lo.shape[0]:
         total += lo.shape[0]
         progress.detail(f"cover level {depth}: {total} boxes tested, {lo.shape[0]} to test")
-        code = tests.classify(bnn, W, lo, hi)
+        code = classify(tests, bnn, W, lo, hi)
         done = code != 0
         level.append((lo[code == 3] + hi[code == 3]) / 2)
         for k in np.flatnonzero(done):
@@ -84,6 +87,20 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
         else:
             nodes.append(("l", reason[node]))
     return Cover(root, nodes, len(reason), True, level_points=np.vstack(level))
+
+
+def classify_chunk(shared: tuple, chunk: tuple) -> np.ndarray:
+    tests, bnn, W = shared
+    return tests.classify(bnn, W, *chunk)
+
+
+def classify(tests: LeafTests, bnn, W: WeightBox, lo, hi) -> np.ndarray:
+    """tests.classify over the boxes, in chunks of CHUNK_ROWS through the run's executor (each
+    box's code depends on that box alone: the same codes for any chunking and any worker)."""
+    if lo.shape[0] <= CHUNK_ROWS or not executor.current().parallel:
+        return tests.classify(bnn, W, lo, hi)
+    chunks = [(lo[i:i + CHUNK_ROWS], hi[i:i + CHUNK_ROWS]) for i in range(0, lo.shape[0], CHUNK_ROWS)]
+    return np.concatenate(executor.current().map(classify_chunk, (tests, bnn, W), chunks))
 
 
 def reason_name(code: int, target: str) -> str:

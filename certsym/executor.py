@@ -1,0 +1,32 @@
+"""The executor of a run (performance only): the generator's covers classify their boxes in
+fixed chunks through it, and its final check uses it for the leaves. `using(workers,
+scheduler)` sets it for a block (a local dask cluster of workers - 1 processes beside this one,
+or a scheduler's cluster: certsym/checker/distributed.py); outside, `current()` is the serial
+executor (this process alone, dask not imported). Results never depend on it."""
+
+from __future__ import annotations
+
+import contextlib
+
+from certsym.checker.distributed import Executor
+from certsym.errors import CertsymError
+
+_current = [Executor()]
+
+
+def current() -> Executor:
+    return _current[-1]
+
+
+@contextlib.contextmanager
+def using(workers: int = 1, scheduler: str | None = None):
+    """The executor for the block (started in the background, closed at the end)."""
+    if type(workers) is not int or workers < 1:
+        raise CertsymError(f"workers must be an integer >= 1, got {workers!r}")
+    ex = Executor(workers, scheduler)
+    _current.append(ex)
+    try:
+        yield ex
+    finally:
+        _current.pop()
+        ex.close()

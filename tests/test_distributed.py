@@ -1,0 +1,126 @@
+"""Scale-out on dask.distributed (certsym/checker/distributed.py, certsym/executor.py): the
+checker's verdict and reasons and the generator's covers are byte for byte the ones of one
+process, on a 2-worker LocalCluster and when a worker dies in the middle of the run."""
+
+import copy
+import json
+import os
+from fractions import Fraction
+from pathlib import Path
+
+import cloudpickle
+import numpy as np
+import pytest
+from distributed import Client, LocalCluster
+from distributed.diagnostics.plugin import WorkerPlugin
+
+import certsym
+from certsym import cli, executor
+from certsym.checker import check_certificate
+from certsym.checker.distributed import Executor
+from certsym.errors import CertsymError
+from certsym.phase2 import cover as C
+from certsym.phase2.network_bounds import weight_box
+from certsym.phase2.section import leaf_tests_for
+
+ROOT = Path(__file__).resolve().parents[1]
+CERT = ROOT / "certificates" / "dubins_car.json"       # 4985 leaves: 5 chunks of the checker
+SYSTEM = ROOT / "examples" / "benchmarks" / "dubins_car.toml"
+
+
+def _dump(x) -> bytes:
+    return json.dumps(x, sort_keys=True).encode()
+
+
+@pytest.fixture(scope="module")
+def cert():
+    return json.loads(CERT.read_text())
+
+
+@pytest.fixture(scope="module")
+def tampered(cert):
+    """Two leaves of the first cover relabelled: a REJECT with reasons."""
+    bad = copy.deepcopy(cert)
+    nodes = bad["weights"]["boxes"][0]["cover"]["nodes"]
+    cond = [k for k, node in enumerate(nodes) if node == ["l", "cond"]]
+    for k in (cond[0], cond[-1]):
+        nodes[k] = ["l", "B>0"]
+    return bad
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as c:
+        yield c
+
+
+def _cover(cert, name: str):
+    system, bnn = certsym.load_system(ROOT / "examples" / "benchmarks" / f"{name}.toml")
+    tests = leaf_tests_for(cert, system, cert["weights"]["target"])
+    box = cert["weights"]["boxes"][0]
+    W = weight_box(bnn, lo_vec=[Fraction(v) for v in box["lo"]], hi_vec=[Fraction(v) for v in box["hi"]])
+    c = C.build_cover(tests, bnn, W, C.cover_root(system), 200_000)
+    return _dump(C.encode_cover(c, cert["weights"]["target"])) + np.asarray(c.level_points).tobytes()
+
+
+def test_check_on_two_workers_equals_one_process(cert, tampered, cluster):
+    ex = Executor(scheduler=cluster.scheduler_address)
+    try:
+        for doc in (cert, tampered):
+            one = check_certificate(doc, str(SYSTEM))
+            two = check_certificate(doc, str(SYSTEM), executor=ex)
+            assert _dump(two) == _dump(one)
+        assert one["verdict"] == "REJECT" and sum("fails" in r for r in one["reasons"]) == 2, one["reasons"]
+        assert ex.client is not None and ex.error is None   # the cluster was used
+    finally:
+        ex.close()
+
+
+def test_cover_on_two_workers_equals_one_process(cert, cluster, monkeypatch):
+    """The generator's cover, its levels in chunks of 32 boxes on the cluster: the same nodes
+    and level points as in one process (in one piece)."""
+    one = _cover(cert, "dubins_car")
+    monkeypatch.setattr(C, "CHUNK_ROWS", 32)
+    with executor.using(scheduler=cluster.scheduler_address) as ex:
+        calls = []
+        real = ex.map
+        monkeypatch.setattr(ex, "map", lambda *a, **k: calls.append(len(a[2])) or real(*a, **k))
+        two = _cover(cert, "dubins_car")
+    assert calls and max(calls) > 2, calls           # levels were cut into chunks
+    assert two == one
+
+
+class KillOnce(WorkerPlugin):
+    """The first task to start executing on any worker kills its process (once: a flag file)."""
+
+    def __init__(self, flag: str):
+        self.flag = flag
+
+    def transition(self, key, start, finish, **kwargs):
+        if finish == "executing" and not os.path.exists(self.flag):
+            Path(self.flag).write_text("killed")
+            os._exit(1)
+
+
+def test_a_worker_killed_mid_run_changes_nothing(tampered, tmp_path):
+    import test_distributed
+    cloudpickle.register_pickle_by_value(test_distributed)
+    one = check_certificate(tampered, str(SYSTEM))
+    flag = tmp_path / "killed"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=50) as c, Client(c) as client:
+        client.register_plugin(KillOnce(str(flag)))
+        ex = Executor(scheduler=c.scheduler_address)
+        try:
+            two = check_certificate(tampered, str(SYSTEM), executor=ex)
+        finally:
+            ex.close()
+    assert flag.exists(), "no worker was killed"
+    assert _dump(two) == _dump(one)
+
+
+def test_bad_worker_counts_are_refused():
+    with pytest.raises(CertsymError, match="workers"):
+        with executor.using(0):
+            pass
+    assert cli.main(["check", str(CERT), "--workers", "0"]) == 2
