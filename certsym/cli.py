@@ -9,7 +9,7 @@ tool (tools/).
   certsym refute SYSTEM.toml [--radius R|paper|mean] [-o FILE]              checked counterexample
   certsym latex CERT [-o FILE] [--fragment]                                 paper-appendix LaTeX
   certsym plot CERT|SYSTEM.toml [-o FILE.png]                               level set, trajectories
-  certsym bench [NAMES...] [--examples DIR] [--out DIR] [--phase1] [--jobs N]  the benchmarks, tables
+  certsym bench [NAMES...] [--phase1|--scaling] [--jobs N]                  the benchmarks, tables
   certsym import-torch MODEL.pt -o WEIGHTS.npz                              a PyTorch BNN as certsym's NPZ
 
 Exit codes: 0 success / ACCEPT, 1 REJECT, 2 bad input, 3 not certified.
@@ -34,6 +34,7 @@ from certsym.version import __version__
 
 api = lazy_module("certsym.api")                  # the generator: loaded by the commands using it
 bench = lazy_module("certsym.tools.bench")
+scaling = lazy_module("certsym.tools.scaling")
 simulate = lazy_module("certsym.tools.simulate")
 
 
@@ -87,8 +88,8 @@ def cmd_generate(args) -> int:
 
 def _cluster_options(p) -> None:
     p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="processes for the covers: this one and a local dask cluster of N - 1 single-threaded "
-                        "workers (default 1: this process alone, dask not imported); the result is the same")
+                   help="a local dask cluster of N single-threaded worker processes for the covers (default 1: "
+                        "this process alone, dask not imported); the result is the same")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="also use the dask cluster of this scheduler (tcp://HOST:PORT; start `dask scheduler` "
                         "and `dask worker ADDRESS` on the machines)")
@@ -244,6 +245,9 @@ def cmd_bench(args) -> int:
         return 0
     if args.phase1:
         return bench.phase1(args.names, layout, log=_log)
+    if args.scaling:
+        print(scaling.table(scaling.run(layout, args.scheduler, log=_log)), end="")
+        return 0
     return bench.main(args.names, layout, [], log=_log, jobs=args.jobs)
 
 
@@ -350,6 +354,11 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--jobs", type=int, default=1, help="benchmarks run at the same time (default 1)")
     bn.add_argument("--phase1", action="store_true",
                     help="only phase 1 (the SOS route); certificates in OUT/phase1/")
+    bn.add_argument("--scaling", action="store_true",
+                    help="only time `certsym check` of the largest certificate of --out and its cover stage on 1 and "
+                         "2 workers (and on --scheduler); RESULTS/scaling.md and the README's scaling table")
+    bn.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="with --scaling: also time on the dask cluster of this scheduler")
     bn.add_argument("--intervals", action="store_true",
                     help="only measure interval box checks per second (numpy vs mpmath)")
     bn.set_defaults(func=cmd_bench)

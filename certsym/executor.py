@@ -1,6 +1,6 @@
 """The executor of a run (performance only): the generator's covers classify their boxes in
 fixed chunks through it, and its final check uses it for the leaves. `using(workers,
-scheduler)` sets it for a block (a local dask cluster of workers - 1 processes beside this one,
+scheduler)` sets it for a block (a local dask cluster of `workers` processes,
 or a scheduler's cluster: certsym/checker/distributed.py); outside, `current()` is the serial
 executor (this process alone, dask not imported). Results never depend on it."""
 

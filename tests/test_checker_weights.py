@@ -22,7 +22,7 @@ from certsym.poly import polynomial as Pm
 from certsym.phase2 import leaf_tests, network_bounds
 from certsym.phase2.section import certify_weights, network_json
 from certsym.phase2.cover import build_cover, cover_root, encode_cover
-from certsym.checker import Malformed, arithmetic, network, problem, provenance, verdict
+from certsym.checker import Malformed, arithmetic, kernel, network, problem, provenance, verdict
 from certsym.checker import check_certificate, main
 from certsym.checker.limits import Work
 from certsym.checker.network import mass_text
@@ -489,23 +489,23 @@ def test_interval_polynomial_encloses_exact_values():
         terms = {(i, j): Fraction(rng.randint(-9, 9), rng.choice([1, 3, 7, 10, 2**40 + 1]))
                  for i in range(5) for j in range(5) if i + j <= 5 and rng.random() < 0.6}
         poly = ctx.from_dict({m: flint.fmpq(c.numerator, c.denominator) for m, c in terms.items() if c})
-        pw = arithmetic.Powers()
-        compiled = arithmetic.iv_poly(poly, pw)
+        pw = kernel.Powers()
+        compiled = kernel.iv_poly(poly, pw)
         box = []
         for _ in range(2):
             a = Fraction(rng.randint(-30, 30), rng.choice([7, 10, 3]))
             box.append((a, a + Fraction(rng.randint(0, 30), rng.choice([7, 10, 3]))))
         X = [arithmetic.span_interval(a, b) for a, b in box]
-        lo, hi = (arithmetic.frac(e) for e in arithmetic.iv_eval(compiled, pw.compute(X)))
+        lo, hi = (arithmetic.frac(e) for e in kernel.iv_eval(compiled, pw.compute(X)))
         points = list(itertools.product(*box))
         points += [tuple(a + (b - a) * Fraction(rng.randint(0, 16), 16) for a, b in box) for _ in range(10)]
         for x in points:
             v = sum(c * x[0] ** i * x[1] ** j for (i, j), c in terms.items())
             assert lo <= v <= hi, (trial, x)
     # even powers: the exact range, 0 included when the box straddles 0
-    pw = arithmetic.Powers()
-    sq = arithmetic.iv_poly(ctx.from_dict({(2, 0): 1}), pw)
-    lo, hi = (arithmetic.frac(e) for e in arithmetic.iv_eval(sq, pw.compute([arithmetic.span_interval(Fraction(-1, 2), Fraction(1, 4)),
+    pw = kernel.Powers()
+    sq = kernel.iv_poly(ctx.from_dict({(2, 0): 1}), pw)
+    lo, hi = (arithmetic.frac(e) for e in kernel.iv_eval(sq, pw.compute([arithmetic.span_interval(Fraction(-1, 2), Fraction(1, 4)),
                                                                         arithmetic.span_interval(Fraction(0), Fraction(0))])))
     assert lo == 0 and hi == Fraction(1, 4)
 

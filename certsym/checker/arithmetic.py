@@ -1,7 +1,7 @@
 """The checker's one trusted arithmetic (docs/CERTIFICATE.md, "Arithmetic"): exact rational
 polynomials (python-flint), the exact PSD test, and ONE outward-rounded interval type: a pair of
-raw mpmath mpf values combined only by mpmath.libmp.libmpi (lo rounded down, hi up); rationals
-enter with their ends rounded outward. Power series and the Gaussian mass use python-flint's
+raw mpmath mpf values combined by mpmath.libmp.libmpi and imul (lo rounded down, hi up), and by
+the exact dot products of kernel.py; rationals enter with their ends rounded outward. Power series and the Gaussian mass use python-flint's
 arb balls instead (last section). The working precisions are set here and nowhere else."""
 
 import contextlib
@@ -109,21 +109,9 @@ def midpoint(x: tuple):
     return libmp.mpf_shift(libmp.mpf_add(x[0], x[1], IV_PREC + 1, libmp.round_nearest), -1)
 
 
-def mean_value_form(fc: tuple, G: list, X: list, C: list) -> tuple:
-    """fc + sum_k G_k (X_k - C_k): with fc enclosing f(c) and G_k enclosing df/dx_k on X (or
-    its Clarke generalized gradient), this encloses f on X (docs/CERTIFICATE.md, proof A)."""
-    return idot(fc, [(g, isub(x, c, IV_PREC)) for g, x, c in zip(G, X, C)])
-
-
 def relu(z: tuple) -> tuple:
     a, b = z
     return (a if libmp.mpf_sign(a) >= 0 else libmp.fzero, b if libmp.mpf_sign(b) >= 0 else libmp.fzero)
-
-
-def hull0(z: tuple) -> tuple:
-    """The hull of z and 0, i.e. [0, 1] * z (exact)."""
-    a, b = z
-    return (a if libmp.mpf_sign(a) < 0 else libmp.fzero, b if libmp.mpf_sign(b) > 0 else libmp.fzero)
 
 
 def drelu(z: tuple) -> tuple:
@@ -226,123 +214,6 @@ class Space:
 
     def monomial(self, m: tuple) -> str:
         return "*".join(n if k == 1 else f"{n}^{k}" for n, k in zip(self.names, m) if k) or "1"
-
-
-# ------------------------------------------------------------------ kernel: performance only
-# Polynomials compiled once; each power X_i^k a leaf needs computed once per leaf and shared by
-# all terms (the same value as term by term). Other performance-only choices are marked
-# `kernel:` where they stand (network.py: zero products skipped; cover.py: Hessian, order).
-
-MAX_SHIFT = 2048  # idot: alignments beyond this many bits take the rounded path instead
-
-
-def _rounded_dot(init: tuple, pairs: list) -> tuple:
-    acc = init
-    for x, y in pairs:
-        acc = iadd(acc, imul(x, y), IV_PREC)
-    return acc
-
-
-def idot(init: tuple, pairs) -> tuple:
-    """init + sum of x * y over the interval pairs, each end accumulated exactly and rounded
-    outward once at IV_PREC bits (libmp.from_man_exp, floor and ceiling). The end points of each
-    product are the ones imul picks (same case analysis, on the sign bits of finite raw mpf
-    (sign, man, exp, bc)), multiplied exactly (man * man, exp + exp). So the result contains the
-    exact range, and lies inside the term-by-term imul/iadd result (docs/CERTIFICATE.md,
-    Arithmetic). Infinite or nan ends (bc < 0), or an alignment beyond MAX_SHIFT bits: the
-    term-by-term result instead."""
-    pairs = pairs if isinstance(pairs, list) else list(pairs)
-    a, b = init
-    if a[3] < 0 or b[3] < 0:
-        return _rounded_dot(init, pairs)
-    lm, le = (-a[1] if a[0] else a[1]), a[2]
-    hm, he = (-b[1] if b[0] else b[1]), b[2]
-    for (a, b), (c, d) in pairs:
-        if a[3] < 0 or b[3] < 0 or c[3] < 0 or d[3] < 0:
-            return _rounded_dot(init, pairs)
-        if not a[0]:                         # 0 <= a <= b
-            if not c[0]:
-                p, q, r, t = a, c, b, d
-            else:
-                p, q, r, t = b, c, (b if not d[0] else a), d
-        elif b[0] or not b[1]:               # a <= b <= 0
-            if not c[0]:
-                p, q, r, t = a, d, b, c
-            else:
-                p, q, r, t = (a if not d[0] else b), d, a, c
-        elif not c[0]:                       # a < 0 < b, 0 <= c
-            p, q, r, t = a, d, b, d
-        elif d[0] or not d[1]:               # a < 0 < b, d <= 0
-            p, q, r, t = b, c, a, c
-        else:                                # both contain 0 inside: compare exact products
-            p, q = (a, d) if libmp.mpf_le(_mul(a, d), _mul(b, c)) else (b, c)
-            r, t = (b, d) if libmp.mpf_le(_mul(a, c), _mul(b, d)) else (a, c)
-        m = p[1] * q[1]                      # lower end += p * q exactly
-        if m:
-            e = p[2] + q[2]
-            if p[0] != q[0]:
-                m = -m
-            if not lm:
-                lm, le = m, e
-            elif e >= le:
-                if e - le > MAX_SHIFT:
-                    return _rounded_dot(init, pairs)
-                lm += m << (e - le)
-            else:
-                if le - e > MAX_SHIFT:
-                    return _rounded_dot(init, pairs)
-                lm, le = (lm << (le - e)) + m, e
-        m = r[1] * t[1]                      # upper end += r * t exactly
-        if m:
-            e = r[2] + t[2]
-            if r[0] != t[0]:
-                m = -m
-            if not hm:
-                hm, he = m, e
-            elif e >= he:
-                if e - he > MAX_SHIFT:
-                    return _rounded_dot(init, pairs)
-                hm += m << (e - he)
-            else:
-                if he - e > MAX_SHIFT:
-                    return _rounded_dot(init, pairs)
-                hm, he = (hm << (he - e)) + m, e
-    return libmp.from_man_exp(lm, le, IV_PREC, FLOOR), libmp.from_man_exp(hm, he, IV_PREC, CEIL)
-
-
-class Powers:
-    """The power ranges X_i^k one leaf test needs (mpi_pow_int: exact, even powers >= 0)."""
-
-    def __init__(self):
-        self.pairs, self.slot = [], {}
-
-    def index(self, i: int, k: int) -> int:
-        if (i, k) not in self.slot:
-            self.slot[(i, k)] = len(self.pairs)
-            self.pairs.append((i, k))
-        return self.slot[(i, k)]
-
-    def compute(self, X: list) -> list:
-        return [X[i] if k == 1 else ipow(X[i], k, IV_PREC) for i, k in self.pairs]
-
-
-def iv_poly(poly, powers: Powers) -> list:
-    """Compile an exact fmpq_mpoly into [(coefficient interval, power slots)], terms sorted by
-    exponent vector (the order of the certificate's POLY lists), zero coefficients dropped."""
-    terms = sorted((tuple(int(e) for e in m), Fraction(int(c.p), int(c.q))) for m, c in poly.to_dict().items())
-    return [(rat_interval(c), tuple(powers.index(i, k) for i, k in enumerate(m) if k)) for m, c in terms if c]
-
-
-def iv_eval(terms: list, pw: list) -> tuple:
-    """Natural interval extension: the terms ((c * X_i1^k1) * X_i2^k2) * ... summed (idot: the
-    last product of each term and the sum exact, rounded once)."""
-    pairs = []
-    for c, slots in terms:
-        t = c
-        for s in slots[:-1]:
-            t = imul(t, pw[s], IV_PREC)
-        pairs.append((t, pw[slots[-1]] if slots else ONE))
-    return idot(ZERO, pairs)
 
 
 # ------------------------------------------------------------------ arb balls

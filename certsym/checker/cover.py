@@ -6,8 +6,8 @@ import re
 
 import mpmath.libmp as libmp
 
-from .arithmetic import (IV_PREC, ZERO, Powers, frac, iadd, idot, isub, iv_eval, iv_poly, mean_value_form,
-                         midpoint, rat_interval, span_interval)
+from .arithmetic import IV_PREC, ZERO, frac, iadd, isub, midpoint, rat_interval, span_interval
+from .kernel import Powers, idot, iv_eval, iv_poly, mean_value_form
 from .limits import MAX_LEAVES, at_most
 from .network import Network, iv_forward, iv_jacobian, iv_network, iv_preactivations
 from .problem import Problem
@@ -61,13 +61,17 @@ class LeafTests:
         J = iv_jacobian(self.N, Wiv, X, pre)
         hessian, G = {}, []      # kernel: d2B/dx_i dx_k = d2B/dx_k dx_i, each evaluated once
         for k, row in enumerate(self.second):
-            dA, dBb = [], []
+            dA, dBb = [], []     # kernel: a product with an empty polynomial (exactly 0) is left out
             for i, (ddB, dF0, dF1) in enumerate(row):
-                if (i, k) not in hessian:
-                    hessian[(i, k)] = hessian[(k, i)] = iv_eval(ddB, pw)
-                H = hessian[(i, k)]
-                dA += [(H, F0s[i]), (D[i], iv_eval(dF0, pw))]
-                dBb += [(H, F1s[i]), (D[i], iv_eval(dF1, pw))]
+                if ddB:
+                    if (i, k) not in hessian:
+                        hessian[(i, k)] = hessian[(k, i)] = iv_eval(ddB, pw)
+                    dA.append((hessian[(i, k)], F0s[i]))
+                    dBb.append((hessian[(i, k)], F1s[i]))
+                if dF0:
+                    dA.append((D[i], iv_eval(dF0, pw)))
+                if dF1:
+                    dBb.append((D[i], iv_eval(dF1, pw)))
             G.append(idot(ZERO, dA + [(idot(ZERO, dBb), U), (Bb, J[k])]))
         return mean_value_form(idot(Ac, [(Bc, iv_forward(self.N, Wiv, C))]), G, X, C)[0]
 

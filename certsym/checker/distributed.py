@@ -3,15 +3,15 @@ lazily, here and nowhere else in the checker, and only for more than one worker 
 
 Executor(workers, scheduler).map(fn, shared, chunks) returns [fn(shared, c) for c in chunks], in
 chunk order, whoever computed them: with one worker and no scheduler exactly that list
-comprehension in this process (dask is not imported); otherwise a local cluster of workers - 1
-single-threaded worker processes (LocalCluster), or the cluster of a scheduler address, started
-in the background, while this process computes chunks from the end of the list until they meet.
-A chunk whose worker dies is re-run by dask (or here, when dask gives up), so the list is the
-same. The chunks are fixed by the caller, independent of the workers; fn must be pure. The
+comprehension in this process (dask is not imported); otherwise a local cluster of `workers`
+single-threaded worker processes (LocalCluster, forked), or the cluster of a scheduler address,
+started in the background; this process computes chunks from the end of the list until the
+cluster runs, then only hands out chunks. A chunk whose worker dies is re-run by dask (or here,
+when dask gives up or the cluster is gone), so the list is the same. The chunks are fixed by the caller, independent of the workers; fn must be pure. The
 checker verifies that every chunk answered for all of its items (cover.py)."""
 
+import multiprocessing
 import threading
-import time
 
 
 class Executor:
@@ -21,9 +21,12 @@ class Executor:
         self.workers, self.scheduler = workers, scheduler
         self.client = self.cluster = self.error = None
         self.capacity, self.scattered = 2, (None, None)   # scattered: (the shared object, its future)
+        self.computed = {"here": 0, "cluster": 0}           # chunks computed by this process, by the cluster
         self.ready = threading.Event()
         if self.parallel:
             threading.Thread(target=self._start, daemon=True).start()
+        else:
+            self.ready.set()
 
     @property
     def parallel(self) -> bool:
@@ -35,11 +38,14 @@ class Executor:
             if self.scheduler is not None:
                 self.client = Client(self.scheduler, timeout="30s")
             else:
-                self.cluster = LocalCluster(n_workers=self.workers - 1, threads_per_worker=1, processes=True,
+                import dask  # noqa: PLC0415
+                if "fork" in multiprocessing.get_all_start_methods():   # workers start in 0.2 s, not 1-4 s
+                    dask.config.set({"distributed.worker.multiprocessing-method": "fork"})
+                self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                             dashboard_address=None, silence_logs=50)
                 self.client = Client(self.cluster)
             self.client.wait_for_workers(1, timeout=60)
-            self.capacity, self.scattered = 2, (None, None)   # scattered: (the shared object, its future) * len(self.client.nthreads())
+            self.capacity = 2 * len(self.client.nthreads())
         except Exception as exc:  # no cluster: this process computes every chunk
             self.error = exc
         finally:
@@ -54,40 +60,33 @@ class Executor:
                 if progress is not None:
                     progress(i + 1, n)
             return [results[i] for i in range(n)]
-        front, back, running = 0, n - 1, {}
-        while len(results) < n:
-            if self.ready.is_set() and self.client is not None and front < back:   # the last one is ours
-                try:
-                    if not _same(self.scattered[0], shared):
-                        self.scattered = shared, self.client.scatter(shared, broadcast=True, hash=False)
-                    shared_f = self.scattered[1]
-                    while len(running) < self.capacity and front < back:
-                        running[self.client.submit(fn, shared_f, chunks[front], pure=False)] = front
-                        front += 1
-                except Exception:  # the cluster is gone: compute the rest here
-                    self.client = None
-            for f in [f for f in running if f.done()]:
-                i = running.pop(f)
-                try:
-                    results.setdefault(i, f.result())
-                except Exception:  # dask gave up on it (KilledWorker...): compute it here
-                    results.setdefault(i, fn(shared, chunks[i]))
-                if progress is not None:
-                    progress(len(results), n)
-            if front <= back:                       # this process works from the end
-                if back not in results:
-                    results[back] = fn(shared, chunks[back])
-                    if progress is not None:
-                        progress(len(results), n)
-                back -= 1
-            elif running:
-                if self.client is None:             # lost: every outstanding chunk here
-                    for f, i in running.items():
-                        results.setdefault(i, fn(shared, chunks[i]))
-                    running.clear()
-                else:
-                    time.sleep(0.005)
-        return [results[i] for i in range(n)]
+        run = _Run(self, fn, shared, chunks)
+        while len(run.results) < n:
+            run.start_cluster()
+            with run.lock:   # this process computes only until the cluster runs (and what it gave up)
+                alone = not run.started or self.client is None
+                take = run.back if alone and run.front <= run.back else None
+                if take is not None:
+                    run.back -= 1
+                redo, run.failed = run.failed, []
+            for i in redo + ([] if take is None else [take]):   # chunks dask gave up on, then ours
+                r = self._here(fn, shared, chunks[i])
+                with run.lock:
+                    run.results.setdefault(i, r)
+            if take is None and not redo:
+                run.wake.wait(0.05)
+                run.wake.clear()
+                if self.client is None:         # the cluster is gone: what it still had, here
+                    with run.lock:
+                        run.failed += [i for i in run.running.values() if i not in run.results]
+                        run.running.clear()
+            if progress is not None:
+                progress(len(run.results), n)
+        return [run.results[i] for i in range(n)]
+
+    def _here(self, fn, shared, chunk):
+        self.computed["here"] += 1
+        return fn(shared, chunk)
 
     def close(self) -> None:
         if not self.parallel:
@@ -100,6 +99,56 @@ class Executor:
                     obj.close()
             except Exception:
                 pass
+
+
+class _Run:
+    """One map on the cluster: chunks [0, front) went to the cluster (a finished chunk's callback
+    submits the next, so the workers never wait for this process), [back + 1, n) were taken
+    here; failed: chunks whose futures raised (computed here)."""
+
+    def __init__(self, ex: Executor, fn, shared, chunks: list):
+        self.ex, self.fn, self.shared, self.chunks = ex, fn, shared, chunks
+        self.front, self.back, self.results, self.running, self.failed = 0, len(chunks) - 1, {}, {}, []
+        self.lock, self.wake, self.started = threading.Lock(), threading.Event(), False
+
+    def start_cluster(self) -> None:
+        ex = self.ex
+        if self.started or not ex.ready.is_set() or ex.client is None:
+            return
+        self.started = True
+        try:
+            if not _same(ex.scattered[0], self.shared):
+                ex.scattered = self.shared, ex.client.scatter(self.shared, broadcast=True, hash=False)
+            self.submit()
+        except Exception:  # the cluster is gone: this process computes the rest
+            ex.client = None
+
+    def submit(self) -> None:
+        with self.lock:
+            while len(self.running) < self.ex.capacity and self.front <= self.back:
+                f = self.ex.client.submit(self.fn, self.ex.scattered[1], self.chunks[self.front], pure=False)
+                self.running[f] = self.front
+                self.front += 1
+                f.add_done_callback(self.done)
+
+    def done(self, f) -> None:
+        try:
+            r, ok = f.result(), True
+        except Exception:  # dask gave up on it (KilledWorker, ...) or the cluster closed
+            r, ok = None, False
+        with self.lock:
+            i = self.running.pop(f, None)
+            if i is not None and ok:
+                self.results.setdefault(i, r)
+                self.ex.computed["cluster"] += 1
+            elif i is not None:
+                self.failed.append(i)
+        try:
+            if self.ex.client is not None:
+                self.submit()
+        except Exception:
+            self.ex.client = None
+        self.wake.set()
 
 
 def _same(a, b) -> bool:

@@ -8,7 +8,8 @@ import collections
 import mpmath.libmp as libmp
 import sympy
 
-from .arithmetic import IV_PREC, compile_expr, ends, inside, mean_value_form, midpoint, span_interval
+from .arithmetic import IV_PREC, compile_expr, ends, inside, midpoint, span_interval
+from .kernel import mean_value_form
 from .problem import Problem
 from .values import terms_to_expr
 

@@ -10,8 +10,9 @@ from fractions import Fraction
 
 import flint
 
-from .arithmetic import (IV_PREC, MASS_PREC, ZERO, idot, arb_exact, arb_precision, arb_q, drelu, iadd, imul, rat_interval,
+from .arithmetic import (IV_PREC, MASS_PREC, ZERO, arb_exact, arb_precision, arb_q, drelu, imul, rat_interval,
                          relu, span_interval)
+from .kernel import FixedDot, idot
 from .limits import MAX_BOXES, MAX_UNITS, at_most
 from .values import Malformed, dct, lst, rat
 
@@ -140,12 +141,17 @@ def iv_network(N: Network, lo: list, hi: list) -> dict:
     out = {p: [rat_interval(q) for q in N.mean[p]] for p in PARAMS}
     for (p, f), a, b in zip(N.bayes, lo, hi):
         out[p][f] = span_interval(a, b)
+    H = len(out["b_0"])
+    # kernel: the layers as FixedDot (exact dot products, once-aligned integers), per weight box
+    out["L0"] = FixedDot([out["W_0"][i * H:(i + 1) * H] for i in range(N.n_in)], out["b_0"])
+    out["L1"] = FixedDot([[w] for w in out["W_1"]], out["b_1"])
     if N.fixed is not None:
         out["mW"] = [[rat_interval(q) for q in row] for row in N.fixed[0]]
         out["mb"] = [rat_interval(q) for q in N.fixed[1]]
-    else:  # kernel: the products [W1_j] W0_kj of iv_jacobian, once per weight box
-        H = len(out["b_0"])
-        out["W1W0"] = [[imul(out["W_1"][j], out["W_0"][k * H + j], IV_PREC) for j in range(H)] for k in range(N.n_in)]
+        out["Lf"] = FixedDot(out["mW"], out["mb"])
+    else:  # kernel: the products [W1_j] W0_kj of iv_jacobian
+        out["J"] = FixedDot([[imul(out["W_1"][j], out["W_0"][k * H + j], IV_PREC) for k in range(N.n_in)]
+                             for j in range(H)])
     return out
 
 
@@ -154,19 +160,15 @@ def iv_preactivations(N: Network, Wiv: dict, X: list) -> tuple:
     b0_j + sum_i h0_i W0_ij of the hidden layer, h0 = relu(z0) or x."""
     z0, h0 = None, X
     if N.fixed is not None:
-        mW = Wiv["mW"]
-        z0 = [idot(z, [(x, mW[i][k]) for i, x in enumerate(X)]) for k, z in enumerate(Wiv["mb"])]
+        z0 = Wiv["Lf"](X)
         h0 = [relu(z) for z in z0]
-    W0, b0 = Wiv["W_0"], Wiv["b_0"]
-    H = len(b0)
-    z1 = [idot(b0[j], [(h, W0[i * H + j]) for i, h in enumerate(h0)]) for j in range(H)]
-    return z0, z1
+    return z0, Wiv["L0"](h0)
 
 
 def iv_forward(N: Network, Wiv: dict, X: list, pre=None) -> tuple:
     """U = b1 + sum_j relu(z1_j) W1_j over the leaf X and the weight box."""
     _, z1 = pre or iv_preactivations(N, Wiv, X)
-    return idot(Wiv["b_1"][0], [(relu(z), w1) for z, w1 in zip(z1, Wiv["W_1"])])
+    return Wiv["L1"]([relu(z) for z in z1])[0]
 
 
 def iv_jacobian(N: Network, Wiv: dict, X: list, pre=None) -> list:
@@ -176,8 +178,7 @@ def iv_jacobian(N: Network, Wiv: dict, X: list, pre=None) -> list:
     z0, z1 = pre or iv_preactivations(N, Wiv, X)
     if z0 is None:  # d h0_i / d x_k is 1 for i = k, else 0: T_jk = W0_kj
         # kernel: (r [W1_j]) W0_kj is P_kj for r = [1, 1], its hull with 0, r P_kj, for r = [0, 1]
-        r = [drelu(z) for z in z1]
-        return [idot(ZERO, [(r[j], p) for j, p in enumerate(P_k)]) for P_k in Wiv["W1W0"]]
+        return Wiv["J"]([drelu(z) for z in z1])
     W0, W1, H = Wiv["W_0"], Wiv["W_1"], len(z1)
     dh0 = [[imul(drelu(z), Wiv["mW"][k][q], IV_PREC) for k in range(n)] for q, z in enumerate(z0)]  # relu'(z0_q) mW_kq
     gains = [(j, imul(drelu(z), W1[j], IV_PREC)) for j, z in enumerate(z1)]

@@ -162,10 +162,10 @@ def main(argv=None) -> int:
                     "(without it, the system is taken from the file itself and not verified)")
     ap.add_argument("--json", action="store_true", help="print the verdict as JSON (on stdout)")
     ap.add_argument("--workers", type=int, default=1, metavar="N",
-                    help="check the cover leaves in N processes: this one and a local dask cluster of N - 1 "
-                         "workers (default 1: this process alone, dask not imported)")
+                    help="check the cover leaves on a local dask cluster of N single-threaded worker processes "
+                         "(default 1: this process alone, dask not imported)")
     ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="check the cover leaves on the dask cluster of this scheduler (tcp://HOST:PORT) too")
+                    help="check the cover leaves on the dask cluster of this scheduler (tcp://HOST:PORT)")
     args = ap.parse_args(argv)
     if args.workers < 1:
         print(f"certsym check: error: --workers must be at least 1, got {args.workers}", file=sys.stderr)

@@ -16,7 +16,7 @@ from certsym.phase2.network_bounds import WeightBox
 from certsym.poly import polynomial as P
 
 
-CHUNK_ROWS = 4096   # boxes per chunk of a level (fixed: the chunks do not depend on the workers)
+CHUNK_ROWS = 512    # boxes per chunk of a level (fixed: the chunks do not depend on the workers)
 
 
 @dataclass

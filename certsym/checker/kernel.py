@@ -1,0 +1,175 @@
+"""The checker's leaf kernel (docs/CERTIFICATE.md, "Arithmetic"), performance only in how it
+computes, not in what: interval dot products accumulated exactly and rounded outward once (idot,
+FixedDot for the network's fixed weight matrices), the mean-value form, and polynomials compiled
+once, with each power a leaf needs computed once per leaf and shared by all terms. Every value
+contains the exact range and lies inside the term-by-term imul/iadd result."""
+
+from fractions import Fraction
+
+import mpmath.libmp as libmp
+
+from .arithmetic import CEIL, FLOOR, IV_PREC, ONE, ZERO, iadd, imul, ipow, isub, rat_interval
+
+# Other performance-only choices are marked `kernel:` where they stand (network.py: the layers
+# as FixedDot; cover.py: Hessian, empty products, order, the cheapest discharge first).
+
+MAX_SHIFT = 2048  # idot: alignments beyond this many bits take the rounded path instead
+
+
+def _rounded_dot(init: tuple, pairs: list) -> tuple:
+    acc = init
+    for x, y in pairs:
+        acc = iadd(acc, imul(x, y), IV_PREC)
+    return acc
+
+
+def _plus(m: int, e: int, p: tuple, q: tuple) -> tuple:
+    """m 2^e + p * q exactly, as (m', e') (e' None beyond MAX_SHIFT)."""
+    t = p[1] * q[1]
+    if not t:
+        return m, e
+    f = p[2] + q[2]
+    if p[0] != q[0]:
+        t = -t
+    if not m:
+        return t, f
+    if f >= e:
+        return (m + (t << (f - e)), e) if f - e <= MAX_SHIFT else (m, None)
+    return ((m << (e - f)) + t, f) if e - f <= MAX_SHIFT else (m, None)
+
+
+def idot(init: tuple, pairs) -> tuple:
+    """init + sum of x * y over the interval pairs, each end accumulated exactly and rounded
+    outward once at IV_PREC bits (libmp.from_man_exp, floor and ceiling). The end points of each
+    product are the ones imul picks (same case analysis, on the sign bits of finite raw mpf
+    (sign, man, exp, bc)), multiplied exactly (man * man, exp + exp). So the result contains the
+    exact range, and lies inside the term-by-term imul/iadd result (docs/CERTIFICATE.md,
+    Arithmetic). Infinite or nan ends (bc < 0), or an alignment beyond MAX_SHIFT bits: the
+    term-by-term result instead."""
+    pairs = pairs if isinstance(pairs, list) else list(pairs)
+    a, b = init
+    if a[3] < 0 or b[3] < 0:
+        return _rounded_dot(init, pairs)
+    lm, le = (-a[1] if a[0] else a[1]), a[2]
+    hm, he = (-b[1] if b[0] else b[1]), b[2]
+    for (a, b), (c, d) in pairs:
+        if a[3] < 0 or b[3] < 0 or c[3] < 0 or d[3] < 0:
+            return _rounded_dot(init, pairs)
+        if not a[0]:                         # 0 <= a <= b
+            if not c[0]:
+                p, q, r, t = a, c, b, d
+            else:
+                p, q, r, t = b, c, (b if not d[0] else a), d
+        elif b[0] or not b[1]:               # a <= b <= 0
+            if not c[0]:
+                p, q, r, t = a, d, b, c
+            else:
+                p, q, r, t = (a if not d[0] else b), d, a, c
+        elif not c[0]:                       # a < 0 < b, 0 <= c
+            p, q, r, t = a, d, b, d
+        elif d[0] or not d[1]:               # a < 0 < b, d <= 0
+            p, q, r, t = b, c, a, c
+        else:                                # both contain 0 inside: compare exact products
+            p, q = (a, d) if libmp.mpf_le(libmp.mpf_mul(a, d), libmp.mpf_mul(b, c)) else (b, c)
+            r, t = (b, d) if libmp.mpf_le(libmp.mpf_mul(a, c), libmp.mpf_mul(b, d)) else (a, c)
+        lm, le = _plus(lm, le, p, q)          # lower end += p * q exactly
+        hm, he = _plus(hm, he, r, t)          # upper end += r * t exactly
+        if le is None or he is None:
+            return _rounded_dot(init, pairs)
+    return libmp.from_man_exp(lm, le, IV_PREC, FLOOR), libmp.from_man_exp(hm, he, IV_PREC, CEIL)
+
+
+def _ints(ends: list, floor_exp: int | None = None):
+    """The finite raw mpf ends as signed integers times 2^E, E = the least exponent (at most
+    floor_exp); None if an end is infinite or nan or the exponents spread beyond MAX_SHIFT."""
+    if any(x[3] < 0 for x in ends):
+        return None
+    exps = [x[2] for x in ends if x[1]]
+    E = min(exps, default=0) if floor_exp is None else min(exps + [floor_exp])
+    if exps and max(exps) - E > MAX_SHIFT:
+        return None
+    return [(-x[1] if x[0] else x[1]) << (x[2] - E) if x[1] else 0 for x in ends], E
+
+
+class FixedDot:
+    """z_j = b_j + sum_i X_i M_ij for every column j of a fixed interval matrix M (rows i) and
+    bias b: M and b as integers at one exponent (once), each X as integers at one exponent (once
+    per call), every product exact with the end points imul picks (for x >= 0: lo = x'wl with
+    x' = xl if wl >= 0 else xh, hi = x''wh; for x <= 0 the mirror; for x containing 0,
+    min(xl wh, xh wl) and max(xl wl, xh wh)), each end rounded outward once: the same value as
+    idot(b_j, zip(X, column j)), which it falls back to beyond MAX_SHIFT or for infinite ends."""
+
+    def __init__(self, M: list, b: list | None = None):
+        self.M, self.b = M, b if b is not None else [ZERO] * len(M[0])
+        rows, cols = len(M), len(self.b)
+        got = _ints([e for row in M for x in row for e in x] + [e for x in self.b for e in x])
+        self.fixed = None
+        if got is not None:
+            v, self.E = got
+            m = [[(v[2 * (i * cols + j)], v[2 * (i * cols + j) + 1]) for i in range(rows)] for j in range(cols)]
+            self.fixed = [(v[2 * (rows * cols + j)], v[2 * (rows * cols + j) + 1], m[j]) for j in range(cols)]
+
+    def __call__(self, X: list) -> list:
+        got = None if self.fixed is None else _ints([e for x in X for e in x], 0)
+        if got is None:
+            return [idot(self.b[j], [(x, row[j]) for x, row in zip(X, self.M)]) for j in range(len(self.b))]
+        v, Ex = got
+        xs, shift, out = [(v[2 * i], v[2 * i + 1]) for i in range(len(X))], -Ex, []
+        for blo, bhi, col in self.fixed:
+            lo, hi = blo << shift, bhi << shift
+            for (xl, xh), (wl, wh) in zip(xs, col):
+                if xl >= 0:
+                    lo += (xl if wl >= 0 else xh) * wl
+                    hi += (xh if wh >= 0 else xl) * wh
+                elif xh <= 0:
+                    lo += (xl if wh >= 0 else xh) * wh
+                    hi += (xh if wl >= 0 else xl) * wl
+                else:
+                    lo += min(xl * wh, xh * wl)
+                    hi += max(xl * wl, xh * wh)
+            e = self.E + Ex
+            out.append((libmp.from_man_exp(lo, e, IV_PREC, FLOOR), libmp.from_man_exp(hi, e, IV_PREC, CEIL)))
+        return out
+
+
+class Powers:
+    """The power ranges X_i^k one leaf test needs (mpi_pow_int: exact, even powers >= 0)."""
+
+    def __init__(self):
+        self.pairs, self.slot = [], {}
+
+    def index(self, i: int, k: int) -> int:
+        if (i, k) not in self.slot:
+            self.slot[(i, k)] = len(self.pairs)
+            self.pairs.append((i, k))
+        return self.slot[(i, k)]
+
+    def compute(self, X: list) -> list:
+        return [X[i] if k == 1 else ipow(X[i], k, IV_PREC) for i, k in self.pairs]
+
+
+def iv_poly(poly, powers: Powers) -> list:
+    """Compile an exact fmpq_mpoly into [(coefficient interval, power slots)], terms sorted by
+    exponent vector (the order of the certificate's POLY lists), zero coefficients dropped."""
+    terms = sorted((tuple(int(e) for e in m), Fraction(int(c.p), int(c.q))) for m, c in poly.to_dict().items())
+    return [(rat_interval(c), tuple(powers.index(i, k) for i, k in enumerate(m) if k)) for m, c in terms if c]
+
+
+def iv_eval(terms: list, pw: list) -> tuple:
+    """Natural interval extension: the terms ((c * X_i1^k1) * X_i2^k2) * ... summed (idot: the
+    last product of each term and the sum exact, rounded once)."""
+    if len(terms) < 2 and not (terms and terms[0][1]):   # kernel: no term, or a constant (exact)
+        return terms[0][0] if terms else ZERO
+    pairs = []
+    for c, slots in terms:
+        t = c
+        for s in slots[:-1]:
+            t = imul(t, pw[s], IV_PREC)
+        pairs.append((t, pw[slots[-1]] if slots else ONE))
+    return idot(ZERO, pairs)
+
+
+def mean_value_form(fc: tuple, G: list, X: list, C: list) -> tuple:
+    """fc + sum_k G_k (X_k - C_k): with fc enclosing f(c) and G_k enclosing df/dx_k on X (or
+    its Clarke generalized gradient), this encloses f on X (docs/CERTIFICATE.md, proof A)."""
+    return idot(fc, [(g, isub(x, c, IV_PREC)) for g, x, c in zip(G, X, C)])

@@ -1,0 +1,104 @@
+"""`certsym bench --scaling`: the wall time of `certsym check` of the largest committed
+certificate and of the cover stage of `generate` (the covers of that certificate's weight boxes,
+built again) on 1 and 2 workers (and on a --scheduler cluster when given); leaves per second;
+a table in RESULTS/scaling.md and .json, and in the README between its scaling markers."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from fractions import Fraction
+from pathlib import Path
+
+from certsym import executor
+from certsym.errors import CertsymError
+from certsym.io import certificate
+from certsym.io.controller import BNN
+from certsym.io.system import load_system
+from certsym.phase2.cover import build_cover, cover_root
+from certsym.phase2.network_bounds import weight_box
+from certsym.phase2.section import leaf_tests_for
+from certsym.tools.bench import update_readme
+
+BEGIN, END = "<!-- scaling table begin -->", "<!-- scaling table end -->"
+
+
+def largest_certificate(out: Path) -> Path:
+    files = [p for p in out.glob("*.json") if p.is_file()]
+    if not files:
+        raise CertsymError(f"no certificate in {out}")
+    return max(files, key=lambda p: p.stat().st_size)
+
+
+def time_check(cert: Path, workers: int, scheduler: str | None = None) -> tuple[float, str]:
+    """Wall time of `python -m certsym.checker CERT --workers N` (start-up included) and its line."""
+    cmd = [sys.executable, "-m", "certsym.checker", str(cert), "--workers", str(workers)]
+    cmd += ["--scheduler", scheduler] if scheduler else []
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    elapsed = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise CertsymError(f"{cert.name}: the check failed ({r.stdout.strip()[:200]} {r.stderr.strip()[-200:]})")
+    return elapsed, r.stdout.split(" ")[0]
+
+
+def time_covers(cert: dict, toml: Path, workers: int, scheduler: str | None = None) -> tuple[float, float, int]:
+    """(seconds to start the executor, seconds of the cover stage, leaves): every weight box's
+    cover built again on a started executor (a run of generate starts it once)."""
+    system = load_system(toml)
+    bnn = BNN.load(system.weights_path, system.n)
+    tests = leaf_tests_for(cert, system, cert["weights"]["target"])
+    root = cover_root(system)
+    t0 = time.perf_counter()
+    with executor.using(workers, scheduler) as ex:
+        ex.ready.wait()
+        started = time.perf_counter() - t0
+        t1, leaves = time.perf_counter(), 0
+        for box in cert["weights"]["boxes"]:
+            W = weight_box(bnn, lo_vec=[Fraction(v) for v in box["lo"]], hi_vec=[Fraction(v) for v in box["hi"]])
+            c = build_cover(tests, bnn, W, root)
+            leaves += c.leaves
+        return started, time.perf_counter() - t1, leaves
+
+
+def run(layout, scheduler: str | None = None, log=print) -> dict:
+    cert_path = largest_certificate(layout.out)
+    cert = json.loads(cert_path.read_text())
+    name = cert["barrier"]["system"]["name"]
+    settings = [(1, None), (2, None)] + ([(1, scheduler)] if scheduler else [])
+    rows = []
+    for workers, sched in settings:
+        label = f"{workers} worker{'s' if workers > 1 else ''}" if sched is None else f"cluster {sched} (+ this process)"
+        log(f"scaling: {name}, {label}: check, then the cover stage")
+        t_check, verdict = time_check(cert_path, workers, sched)
+        t_start, t_cover, leaves = time_covers(cert, layout.toml(name), workers, sched)
+        rows.append({"setting": label, "workers": workers, "scheduler": sched, "verdict": verdict,
+                     "check_s": round(t_check, 2), "leaves": leaves, "leaves_per_s": round(leaves / t_check),
+                     "cluster_start_s": round(t_start, 2), "cover_s": round(t_cover, 2)})
+    base = rows[0]
+    for r in rows:
+        r["check_speedup"] = round(base["check_s"] / r["check_s"], 2)
+        r["cover_speedup"] = round(base["cover_s"] / r["cover_s"], 2)
+    result = {"certificate": cert_path.name, "system": name, "rows": rows}
+    write(result, layout)
+    return result
+
+
+def table(result: dict) -> str:
+    lines = [f"`certsym bench --scaling` on {result['certificate']} ({result['rows'][0]['leaves']} leaves):", "",
+             "| setting | check s | speed-up | leaves/s | cover stage s | speed-up | cluster start s |",
+             "|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        lines.append(f"| {r['setting']} | {r['check_s']} | {r['check_speedup']}x | {r['leaves_per_s']:,} | "
+                     f"{r['cover_s']} | {r['cover_speedup']}x | {r['cluster_start_s']} |")
+    return "\n".join(lines) + "\n"
+
+
+def write(result: dict, layout) -> None:
+    certificate.atomic_write_text(layout.results / "scaling.json", json.dumps(result, indent=1) + "\n")
+    text = table(result)
+    certificate.atomic_write_text(layout.results / "scaling.md", text)
+    if layout.readme is not None and BEGIN in layout.readme.read_text():
+        update_readme(text, layout.readme, BEGIN, END)
