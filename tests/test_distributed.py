@@ -81,6 +81,7 @@ def test_cover_on_two_workers_equals_one_process(cert, cluster, monkeypatch):
     and level points as in one process (in one piece)."""
     one = _cover(cert, "dubins_car")
     monkeypatch.setattr(C, "CHUNK_ROWS", 32)
+    monkeypatch.setattr(C, "SPREAD_ROWS", 64)
     with executor.using(scheduler=cluster.scheduler_address) as ex:
         calls = []
         real = ex.map

@@ -17,6 +17,7 @@ from certsym.poly import polynomial as P
 
 
 CHUNK_ROWS = 512    # boxes per chunk of a level (fixed: the chunks do not depend on the workers)
+SPREAD_ROWS = 2048  # levels of fewer boxes are classified here: a round trip would cost more
 
 
 @dataclass
@@ -97,7 +98,7 @@ def classify_chunk(shared: tuple, chunk: tuple) -> np.ndarray:
 def classify(tests: LeafTests, bnn, W: WeightBox, lo, hi) -> np.ndarray:
     """tests.classify over the boxes, in chunks of CHUNK_ROWS through the run's executor (each
     box's code depends on that box alone: the same codes for any chunking and any worker)."""
-    if lo.shape[0] <= CHUNK_ROWS or not executor.current().parallel:
+    if lo.shape[0] < max(SPREAD_ROWS, 2 * CHUNK_ROWS) or not executor.current().parallel:
         return tests.classify(bnn, W, lo, hi)
     chunks = [(lo[i:i + CHUNK_ROWS], hi[i:i + CHUNK_ROWS]) for i in range(0, lo.shape[0], CHUNK_ROWS)]
     return np.concatenate(executor.current().map(classify_chunk, (tests, bnn, W), chunks))
