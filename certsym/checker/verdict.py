@@ -175,6 +175,9 @@ def main(argv=None) -> int:
         return _main(args, executor)
     finally:
         executor.close()
+        if executor.error is not None:   # the verdict stands: this process checked every leaf
+            print(f"certsym check: note: no dask cluster ({shown(executor.error)[:200]}); all leaves were "
+                  "checked in this process", file=sys.stderr)
 
 
 def _main(args, executor) -> int:
