@@ -65,13 +65,14 @@ def _cover(cert, name: str):
 
 def test_check_on_two_workers_equals_one_process(cert, tampered, cluster):
     ex = Executor(scheduler=cluster.scheduler_address)
+    ex.ready.wait()          # connected: every chunk goes to the cluster
     try:
         for doc in (cert, tampered):
             one = check_certificate(doc, str(SYSTEM))
             two = check_certificate(doc, str(SYSTEM), executor=ex)
             assert _dump(two) == _dump(one)
         assert one["verdict"] == "REJECT" and sum("fails" in r for r in one["reasons"]) == 2, one["reasons"]
-        assert ex.client is not None and ex.error is None   # the cluster was used
+        assert ex.error is None and ex.computed["here"] == 0 and ex.computed["cluster"] > 0, ex.computed
     finally:
         ex.close()
 
@@ -112,6 +113,7 @@ def test_a_worker_killed_mid_run_changes_nothing(tampered, tmp_path):
                       silence_logs=50) as c, Client(c) as client:
         client.register_plugin(KillOnce(str(flag)))
         ex = Executor(scheduler=c.scheduler_address)
+        ex.ready.wait()      # connected, so the chunks go to the workers and one of them dies
         try:
             two = check_certificate(tampered, str(SYSTEM), executor=ex)
         finally:
