@@ -9,7 +9,7 @@ tool (tools/).
   certsym refute SYSTEM.toml [--radius R|paper|mean] [-o FILE]              checked counterexample
   certsym latex CERT [-o FILE] [--fragment]                                 paper-appendix LaTeX
   certsym plot CERT|SYSTEM.toml [-o FILE.png]                               level set, trajectories
-  certsym bench [NAMES...] [--examples DIR] [--out DIR] [--phase1] [--jobs N]  the benchmarks, tables
+  certsym bench [NAMES...] [--phase1|--scaling] [--jobs N]                  the benchmarks, tables
   certsym import-torch MODEL.pt -o WEIGHTS.npz                              a PyTorch BNN as certsym's NPZ
 
 Exit codes: 0 success / ACCEPT, 1 REJECT, 2 bad input, 3 not certified.
@@ -34,6 +34,7 @@ from certsym.version import __version__
 
 api = lazy_module("certsym.api")                  # the generator: loaded by the commands using it
 bench = lazy_module("certsym.tools.bench")
+scaling = lazy_module("certsym.tools.scaling")
 simulate = lazy_module("certsym.tools.simulate")
 
 
@@ -42,6 +43,7 @@ def _log(*args) -> None:
 
 
 BARRIER_OPTIONS = ("deg_p", "deg_b", "fit", "taylor_degree", "seed", "deg_b_max", "search_time")
+CLUSTER_OPTIONS = ("workers", "scheduler")
 WEIGHTS_OPTIONS = ("target", "max_boxes", "weight_set", "union_time", "delta", "samples", "seed", "keep_uniform")
 GENERATE_OPTIONS = ("time_limit",)
 
@@ -81,7 +83,7 @@ def cmd_barrier(args) -> int:
 
 def cmd_weights(args) -> int:
     r = api.weights(args.certificate, system=args.system, output=Path(args.output or args.certificate), log=_log,
-                    **_options(args, WEIGHTS_OPTIONS))
+                    **_options(args, WEIGHTS_OPTIONS + CLUSTER_OPTIONS))
     stats = r.certificate["meta"]["phase2"]
     print(f"{r.verdict.system}: {api.summary(r.certificate)}; {stats['cover_leaves']} cover leaves, checked ACCEPT, "
           f"{stats['time_phase2_s']:.1f} s -> {r.path}")
@@ -90,14 +92,24 @@ def cmd_weights(args) -> int:
 
 def cmd_generate(args) -> int:
     r = api.generate(args.system, output=_output(args, args.system), log=_log, route=args.route,
-                     **_options(args, BARRIER_OPTIONS + WEIGHTS_OPTIONS + GENERATE_OPTIONS))
+                     **_options(args, BARRIER_OPTIONS + WEIGHTS_OPTIONS + CLUSTER_OPTIONS + GENERATE_OPTIONS))
     print(f"{r.verdict.system}: route {r.route}; {api.summary(r.certificate)}; checked ACCEPT -> {r.path}")
     return 0
+
+
+def _cluster_options(p) -> None:
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="a local dask cluster of N single-threaded worker processes for the covers (default 1: "
+                        "this process alone, dask not imported); the result is the same")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="also use the dask cluster of this scheduler (tcp://HOST:PORT; start `dask scheduler` "
+                        "and `dask worker ADDRESS` on the machines)")
 
 
 def cmd_check(args) -> int:
     """Certificates and refutation files alike (the checker dispatches on "format")."""
     argv = [args.file] + (["--system", args.system] if args.system else []) + (["--json"] if args.json else [])
+    argv += ["--workers", str(args.workers)] + (["--scheduler", args.scheduler] if args.scheduler else [])
     return checker.main(argv)
 
 
@@ -244,6 +256,9 @@ def cmd_bench(args) -> int:
         return 0
     if args.phase1:
         return bench.phase1(args.names, layout, log=_log)
+    if args.scaling:
+        print(scaling.table(scaling.run(layout, args.scheduler, log=_log)), end="")
+        return 0
     return bench.main(args.names, layout, ["--time-limit", repr(args.time_limit)], log=_log, jobs=args.jobs)
 
 
@@ -300,12 +315,14 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--system", default=None,
                    help="its system file (default: the one the certificate names, found relative to it)")
     _weights_options(w)
+    _cluster_options(w)
     w.add_argument("--seed", type=int, default=0, help="seed of the sampled boxes (default 0)")
     w.add_argument("-o", "--output", default=None, help="the certificate file (default: overwrite the certificate)")
     w.set_defaults(func=cmd_weights)
     g = sub.add_parser("generate", help="phase 1 and phase 2")
     _barrier_options(g)
     _weights_options(g)
+    _cluster_options(g)
     g.add_argument("--route", default="best", choices=["best", "network", "sos"],
                    help="network: B searched against the network; sos: the paper's B for "
                         "p +- gamma; best (default): both, keep the larger mass (a route that cannot beat "
@@ -320,6 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also confirm it speaks of this system file (without it, the system is taken from "
                         "the file and not verified)")
     c.add_argument("--json", action="store_true", help="print the verdict as JSON on stdout (masses as fractions)")
+    _cluster_options(c)
     c.set_defaults(func=cmd_check)
     lx = sub.add_parser("latex", help="paper-appendix LaTeX of a certificate")
     lx.add_argument("certificate", help="a certificate file")
@@ -352,6 +370,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="each benchmark's `generate --time-limit` (default 300: five minutes end to end)")
     bn.add_argument("--phase1", action="store_true",
                     help="only phase 1 (the SOS route); certificates in OUT/phase1/")
+    bn.add_argument("--scaling", action="store_true",
+                    help="only time `certsym check` of the largest certificate of --out and its cover stage on 1 and "
+                         "2 workers (and on --scheduler); RESULTS/scaling.md and the README's scaling table")
+    bn.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="with --scaling: also time on the dask cluster of this scheduler")
     bn.add_argument("--intervals", action="store_true",
                     help="only measure interval box checks per second (numpy vs mpmath)")
     bn.set_defaults(func=cmd_bench)

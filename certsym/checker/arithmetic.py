@@ -1,7 +1,7 @@
 """The checker's one trusted arithmetic (docs/CERTIFICATE.md, "Arithmetic"): exact rational
 polynomials (python-flint), the exact PSD test, and ONE outward-rounded interval type: a pair of
-raw mpmath mpf values combined only by mpmath.libmp.libmpi (lo rounded down, hi up); rationals
-enter with their ends rounded outward. Power series and the Gaussian mass use python-flint's
+raw mpmath mpf values combined by mpmath.libmp.libmpi and imul (lo rounded down, hi up), and by
+the exact dot products of kernel.py; rationals enter with their ends rounded outward. Power series and the Gaussian mass use python-flint's
 arb balls instead (last section). The working precisions are set here and nowhere else."""
 
 import contextlib
@@ -26,9 +26,35 @@ ARB_PRECS = (53, 4096)  # the arb working precisions a refutation may ask for (b
 MAX_ORDER = 60  # largest Taylor order of a refutation step (its power series have MAX_ORDER + 1 terms)
 MAX_EXP = 100_000  # binary exponents of arb end points beyond this count as overflow
 
-iadd, isub, imul, ipow = libmpi.mpi_add, libmpi.mpi_sub, libmpi.mpi_mul, libmpi.mpi_pow_int
+iadd, isub, ipow = libmpi.mpi_add, libmpi.mpi_sub, libmpi.mpi_pow_int
 ZERO = (libmp.fzero, libmp.fzero)
 ONE = (libmp.fone, libmp.fone)
+_mul, _lt, FLOOR, CEIL = libmp.mpf_mul, libmp.mpf_lt, libmp.round_floor, libmp.round_ceiling
+
+
+def imul(x: tuple, y: tuple, prec: int = IV_PREC) -> tuple:
+    """[a, b] * [c, d] with the lower end rounded down and the upper up: mpmath's mpi_mul, its
+    case analysis read from the sign bits of finite raw mpf (sign, man, exp, bc), bc >= 0 (the
+    same values: each end is the rounded product of the end points mpi_mul picks; a rounded
+    min is the min of the rounded products). An infinite or nan end (bc < 0): mpi_mul itself."""
+    a, b = x
+    c, d = y
+    if a[3] < 0 or b[3] < 0 or c[3] < 0 or d[3] < 0:
+        return libmpi.mpi_mul(x, y, prec)
+    if not a[0]:                         # 0 <= a <= b
+        if not c[0]:
+            return _mul(a, c, prec, FLOOR), _mul(b, d, prec, CEIL)
+        return _mul(b, c, prec, FLOOR), _mul(b if not d[0] else a, d, prec, CEIL)
+    if b[0] or not b[1]:                 # a <= b <= 0
+        if not c[0]:
+            return _mul(a, d, prec, FLOOR), _mul(b, c, prec, CEIL)
+        return _mul(a if not d[0] else b, d, prec, FLOOR), _mul(a, c, prec, CEIL)
+    if not c[0]:                         # a < 0 < b, 0 <= c <= d
+        return _mul(a, d, prec, FLOOR), _mul(b, d, prec, CEIL)
+    if d[0] or not d[1]:                 # a < 0 < b, c <= d <= 0
+        return _mul(b, c, prec, FLOOR), _mul(a, c, prec, CEIL)
+    lo, lo2, hi, hi2 = _mul(a, d, prec, FLOOR), _mul(b, c, prec, FLOOR), _mul(a, c, prec, CEIL), _mul(b, d, prec, CEIL)
+    return (lo if _lt(lo, lo2) else lo2), (hi2 if _lt(hi, hi2) else hi)
 GUARD = libmp.from_int(EXP_GUARD)
 
 
@@ -81,14 +107,6 @@ def inside(x: tuple, lo: Fraction, hi: Fraction) -> bool:
 def midpoint(x: tuple):
     """A point of the interval x = (a, b): (a + b) / 2 rounded to nearest lies in [a, b]."""
     return libmp.mpf_shift(libmp.mpf_add(x[0], x[1], IV_PREC + 1, libmp.round_nearest), -1)
-
-
-def mean_value_form(fc: tuple, G: list, X: list, C: list) -> tuple:
-    """fc + sum_k G_k (X_k - C_k): with fc enclosing f(c) and G_k enclosing df/dx_k on X (or
-    its Clarke generalized gradient), this encloses f on X (docs/CERTIFICATE.md, proof A)."""
-    for g, x, c in zip(G, X, C):
-        fc = iadd(fc, imul(g, isub(x, c, IV_PREC), IV_PREC), IV_PREC)
-    return fc
 
 
 def relu(z: tuple) -> tuple:
@@ -196,45 +214,6 @@ class Space:
 
     def monomial(self, m: tuple) -> str:
         return "*".join(n if k == 1 else f"{n}^{k}" for n, k in zip(self.names, m) if k) or "1"
-
-
-# ------------------------------------------------------------------ kernel: performance only
-# Polynomials compiled once; each power X_i^k a leaf needs computed once per leaf and shared by
-# all terms (the same value as term by term). Other performance-only choices are marked
-# `kernel:` where they stand (network.py: zero products skipped; cover.py: Hessian, order).
-
-class Powers:
-    """The power ranges X_i^k one leaf test needs (mpi_pow_int: exact, even powers >= 0)."""
-
-    def __init__(self):
-        self.pairs, self.slot = [], {}
-
-    def index(self, i: int, k: int) -> int:
-        if (i, k) not in self.slot:
-            self.slot[(i, k)] = len(self.pairs)
-            self.pairs.append((i, k))
-        return self.slot[(i, k)]
-
-    def compute(self, X: list) -> list:
-        return [X[i] if k == 1 else ipow(X[i], k, IV_PREC) for i, k in self.pairs]
-
-
-def iv_poly(poly, powers: Powers) -> list:
-    """Compile an exact fmpq_mpoly into [(coefficient interval, power slots)], terms sorted by
-    exponent vector (the order of the certificate's POLY lists), zero coefficients dropped."""
-    terms = sorted((tuple(int(e) for e in m), Fraction(int(c.p), int(c.q))) for m, c in poly.to_dict().items())
-    return [(rat_interval(c), tuple(powers.index(i, k) for i, k in enumerate(m) if k)) for m, c in terms if c]
-
-
-def iv_eval(terms: list, pw: list) -> tuple:
-    """Natural interval extension: the terms ((c * X_i1^k1) * X_i2^k2) * ... summed in order."""
-    acc = None
-    for c, slots in terms:
-        t = c
-        for s in slots:
-            t = imul(t, pw[s], IV_PREC)
-        acc = t if acc is None else iadd(acc, t, IV_PREC)
-    return ZERO if acc is None else acc
 
 
 # ------------------------------------------------------------------ arb balls
