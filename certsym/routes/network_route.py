@@ -2,15 +2,15 @@
 
 The phase-1 barrier is built for the tube p +- gamma, and p fits the network only roughly;
 on several benchmarks that B is not a barrier for the network at all. Here B is searched
-directly against the network's output range over a weight box W(r) = mu +- r sigma:
-a linear program at sampled states (untrusted, a hint) with the level-set condition
-    grad B(x) . f(x, u) - lambda * B(x) >= t  for u at both ends of pi_W(r)(x)
-(the range at a point is exact for one hidden layer), B >= t on Theta samples and B <= -t
-on X_u samples, with bisection on r and counterexample-guided refinement from the leaves
-that the rigorous cover leaves open. Afterwards B >= eps on Theta and B <= -eps on X_u are
-proved by exact SOS identities (phase 1's machinery) and the level-set condition by the
-rigorous cover of phase 2 (target state-wise); the certificate records this route as
-barrier.level_set = "cover".
+directly against the network's output range over weight boxes W(r) = mu +- r sigma:
+first a linear program at sampled states for the mean network (untrusted, a hint) with
+    grad B(x) . f(x, u) - lambda * B(x) >= t  for u = pi_mu(x)
+(search, with a trust-region refit when no constant lambda works), B >= t on Theta samples
+and B <= -t on X_u samples; then the radius homotopy of band_lp.py, in which the rigorous
+cover of phase 2 judges B at every radius and its open leaves become samples. Afterwards
+B >= eps on Theta and B <= -eps on X_u are proved by exact SOS identities (phase 1's
+machinery) and the level-set condition by the rigorous cover of phase 2 (target state-wise);
+the certificate records this route as barrier.level_set = "cover".
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from certsym.io import certificate
 from certsym.io.system import System, dynamics_function, sample_region
 from certsym.phase1 import exact as X
 from certsym.phase1.problem import make_problem, scaling
-from certsym.phase1.proof import barrier_section, piece_boxes, prove_set_claims
+from certsym.phase1.proof import barrier_section, prove_set_claims
 from certsym.phase2.cover import build_cover, cover_root
 from certsym.phase2.leaf_tests import LeafTests
 from certsym.phase2.network_bounds import network_range, weight_box
@@ -373,7 +373,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     degrees = degrees or [deg_B]
     homotopy_end = until(improve_budget)
     failures = []
-    for _, _, B_num in candidates[:2]:
+    for _, _, B_num in candidates:        # at r = 0 (steps=0): one candidate
         steps, r_ok, B_ok = [], None, B_num
         for k, deg in enumerate(degrees):
             if steps and homotopy_end is not None and time.time() > homotopy_end:
@@ -428,39 +428,3 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
 
 BAND_SAMPLES = {1: 4000, 2: 20000, 3: 30000, 4: 40000}
 VERIFY_BOXES = {1: 20_000, 2: 60_000, 3: 150_000, 4: 200_000}
-
-
-def _densify_sets(lp, B_num, r, lam, rng, log, k: int = 100_000, keep: int = 1000):
-    """A set claim failed: the worst of many fresh samples of Theta and X_u (where B is
-    smallest on Theta, largest on X_u) join the LP's samples and B is solved again."""
-    b = np.array([B_num.get(e, 0.0) for e in lp.basis])
-    system = lp.system
-    theta = sample_region(system.initial, rng, k)
-    v = lp.features(theta)[0] @ b
-    lp.samples.theta = np.vstack([lp.samples.theta, theta[np.argsort(v)[:keep]]])
-    parts = [sample_region(reg, rng, k) for reg in system.unsafe if reg.kind in ("box", "ball")]
-    for region, box in zip([reg for reg in system.unsafe for _ in reg.pieces(system.xs)],
-                           piece_boxes(system)):
-        if region.kind == "outside_box":           # a slab: uniform in its box
-            edges = np.array([[float(lo), float(hi)] for lo, hi in box])
-            parts.append(rng.uniform(edges[:, 0], edges[:, 1], size=(k // 4, system.n)))
-    unsafe = np.vstack(parts or [np.zeros((0, system.n))])
-    if len(unsafe):
-        v = lp.features(unsafe)[0] @ b
-        lp.samples.unsafe = np.vstack([lp.samples.unsafe, unsafe[np.argsort(-v)[:keep]]])
-    B_new, t = lp.solve(r, lam) if lam is not None else lp.refine(r, B_num)
-    log(f"  denser Theta/X_u samples: B re-solved at r = {r:.3f} (margin {t:.3g})")
-    return B_new if B_new is not None and t > 0 else None
-
-
-def _spread(candidates):
-    """The three largest LP radii, then ones near 3/4 and 1/2 of the largest (a smaller
-    radius often leaves a wider margin on Theta and X_u for the exact claims)."""
-    if not candidates:
-        return []
-    out = list(candidates[:3])
-    for frac in (0.75, 0.5):
-        pick = next((c for c in candidates if c[0] <= frac * candidates[0][0] and c not in out), None)
-        if pick is not None:
-            out.append(pick)
-    return out
