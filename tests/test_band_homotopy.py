@@ -142,3 +142,32 @@ def test_time_limit_reached_before_any_route_exits_3(tmp_path):
                         "--time-limit", "0.000001"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 3, r.stderr[-2000:]
     assert "time limit" in r.stderr and not out.exists()
+
+
+@pytest.mark.parametrize("threshold", [0.3, 3.3, 7.9])
+def test_grow_doubles_on_success_and_ends_within_min_step(monkeypatch, threshold):
+    """The step schedule alone (the LP stubbed, the judge a threshold): every radius returned
+    was verified, they increase, the last lies within min_step of the threshold (or at r_max),
+    and for thresholds far from the start doubling needs fewer judgements (covers) than the
+    fixed first step."""
+    monkeypatch.setattr(band_lp, "best_band_lp", lambda lp, bref, r, extra, rng: (bref, 1.0))
+    lp = type("LP", (), {"system": type("S", (), {"n": 2})()})()
+
+    def run(max_step):
+        judged = []
+
+        def verify(b, r):
+            judged.append(r)
+            return True if r <= threshold else np.zeros((1, 2))
+
+        steps = band_lp.homotopy(lp, np.ones(3), verify, quiet, step=0.5, max_step=max_step,
+                                 r_max=8.0, min_step=1 / 32, r_start=0.0)
+        return [r for r, _ in steps], judged
+
+    radii, judged = run(2.0)
+    assert radii == sorted(radii) and all(r <= threshold for r in radii[1:])
+    assert threshold - radii[-1] < 1 / 32 or radii[-1] == 8.0
+    fixed_radii, fixed_judged = run(0.5)
+    assert threshold - fixed_radii[-1] < 1 / 32
+    if threshold > 2:
+        assert len(judged) < len(fixed_judged)

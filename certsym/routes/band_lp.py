@@ -125,16 +125,19 @@ def _beside_zero_set(lp, bref, vmax, k, rng, levels=(0.01,)):
 def homotopy(lp, b0: np.ndarray, verify, log, step: float = 1.0, r_max: float = 8.0,
              min_step: float = 1 / 32, rounds: int = 3, start_rounds: int = 8,
              t_min: float = 1e-4, deadline: float | None = None, seed: int = 0,
-             r_start: float | None = None):
+             r_start: float | None = None, max_step: float | None = None):
     """Grow the radius by band LPs. verify(b, r) returns True (the cover at r is complete),
     or the open leaves' centres (counterexamples). Without r_start, b0 is first made to
     verify at r = 0 (counterexample rounds); with it, b0 is known to verify at r_start.
+    The step halves on failure and doubles on success up to max_step (default: the first
+    step; so a system with room gets far in few steps).
     Returns the verified steps [(r, b)] in increasing r ([] if even r = 0 fails)."""
+    max_step = step if max_step is None else max_step
     rng = np.random.default_rng(seed)
     extra = np.zeros((0, lp.system.n))
     if r_start is not None:
         return _grow(lp, [(r_start, b0)], verify, log, step, r_max, min_step, rounds, t_min,
-                     deadline, rng)
+                     deadline, rng, max_step)
     bref, b = b0, b0
     for k in range(start_rounds + 1):
         progress.phase(f"network route: B for the mean network (round {k + 1} of {start_rounds + 1})")
@@ -150,14 +153,19 @@ def homotopy(lp, b0: np.ndarray, verify, log, step: float = 1.0, r_max: float = 
             return []
     else:
         return []
-    return _grow(lp, [(0.0, bref)], verify, log, step, r_max, min_step, rounds, t_min, deadline, rng)
+    return _grow(lp, [(0.0, bref)], verify, log, step, r_max, min_step, rounds, t_min, deadline, rng,
+                 max_step)
 
 
-def _grow(lp, steps, verify, log, step, r_max, min_step, rounds, t_min, deadline, rng):
-    """From the last of `steps` (verified), r + step by band LPs; the step halves on failure."""
+def _grow(lp, steps, verify, log, step, r_max, min_step, rounds, t_min, deadline, rng, max_step):
+    """From the last of `steps` (verified), r + step by band LPs; the step halves on failure
+    and doubles on success (at most max_step), and never reaches the smallest failed radius
+    (a bisection between the two once one has failed) nor goes beyond r_max."""
     r_ok, bref = steps[-1]
     extra = np.zeros((0, lp.system.n))
-    while step >= min_step and r_ok + step <= r_max:
+    r_fail = np.inf
+    while step >= min_step and r_ok < r_max:
+        step = min(step, r_max - r_ok)
         if deadline is not None and time.time() > deadline:
             log("  band homotopy: time limit reached")
             break
@@ -184,8 +192,12 @@ def _grow(lp, steps, verify, log, step, r_max, min_step, rounds, t_min, deadline
             log(f"  band LP r = {r:.4g}: verified")
             r_ok, bref = r, b
             steps.append((r, b))
+            step = min(2 * step, max_step)
         else:
+            r_fail = r
             step /= 2
+        if r_ok + step >= r_fail:        # below the smallest failed radius: bisection
+            step = (r_fail - r_ok) / 2
     return steps
 
 

@@ -382,7 +382,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
             progress.phase(f"network route: radius homotopy by band LPs, degree {deg}")
             found = band_lp.homotopy(stage.lp, stage.coefficients(B_ok), stage.verify, log, r_max=r_max,
                                      deadline=homotopy_end, seed=seed, r_start=r_ok,
-                                     step=0.5 if r_ok is None else 0.25,
+                                     step=0.5 if r_ok is None else 0.25, max_step=2.0,
                                      min_step=1 / 32 if k == len(degrees) - 1 else 1 / 8)
             log(f"  band homotopy, degree {deg}: verified radii {', '.join(f'{r:.4g}' for r, _ in found)}")
             new = [(r, b, stage) for r, b in found if r_ok is None or r > r_ok]
