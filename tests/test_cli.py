@@ -130,3 +130,21 @@ def test_keep_uniform_keeps_S_and_reports_the_shaped_box(phase1_copy):
     c["weights"] = section
     v = checker.check_certificate(c, str(system.source_path))
     assert v["verdict"] == "ACCEPT" and v["box_kind"] == "radius" and v["box_radius"] == box["radius"], v["reasons"]
+
+
+def test_bench_phase1_of_one_system_keeps_the_other_rows(tmp_path):
+    """`certsym bench --phase1 NAME` replaces NAME's row of phase1.json and keeps the rows of
+    the benchmarks not run now (as the main bench does), so the table stays complete."""
+    examples = tmp_path / "examples"
+    write_tiny(examples)
+    (examples / "other.toml").write_text((examples / "tiny.toml").read_text().replace(
+        'name = "tiny"', 'name = "other"'))
+    out = tmp_path / "out"
+    out.mkdir()
+    kept = {"name": "other", "title": "kept row", "paper": {}, "time_s": 1.0, "status": "not certified",
+            "reason": "from an earlier run"}
+    (out / "phase1.json").write_text(json.dumps([kept]))
+    r = cli("bench", "--phase1", "tiny", "--examples", examples, "--out", out, "--no-readme")
+    assert r.returncode == 0, r.stderr
+    rows = {row["name"]: row for row in json.loads((out / "phase1.json").read_text())}
+    assert rows["other"] == kept and rows["tiny"]["status"] == "ACCEPT"

@@ -303,6 +303,12 @@ def phase1(names: list[str], layout: Layout, log=print) -> int:
                 "certsym: ", "").replace("not certified: ", "", 1)
         log(f"{name}: {row['status']} gamma {row.get('gamma')}")
         rows.append(row)
+    previous = layout.results / "phase1.json"
+    if previous.exists() and set(names) != set(layout.names()):
+        # rows of benchmarks not run now are kept, so the table stays complete
+        old = {r["name"]: r for r in json.loads(previous.read_text())}
+        old.update({r["name"]: r for r in rows})
+        rows = [old[n] for n in ORDER if n in old] + [r for n, r in old.items() if n not in ORDER]
     table = phase1_table(rows)
     certificate.atomic_write_text(layout.results / "phase1.json", json.dumps(rows, indent=1) + "\n")
     if layout.readme is not None:
