@@ -54,7 +54,7 @@ class Options:
     keep_uniform: bool = False          # the first box is S = mu +- r sigma (its own cover), never a shaped box
     phase2_time: float | None = 180.0   # the first weight box of each candidate, seconds
     network_time: float | None = 180.0  # the network route's phase 1, seconds
-    improve_time: float | None = 180.0  # the network route's radius homotopy, seconds
+    improve_time: float | None = 220.0  # the network route's radius homotopy (all degrees), seconds
     time_limit: float | None = 600.0    # the whole run (both routes, the union, the check), seconds
     end: float | None = None            # set by both(): the time.time() by which the routes end
 

@@ -148,7 +148,7 @@ def test_time_limit_reached_before_any_route_exits_3(tmp_path):
 def test_grow_doubles_on_success_and_ends_within_min_step(monkeypatch, threshold):
     """The step schedule alone (the LP stubbed, the judge a threshold): every radius returned
     was verified, they increase, the last lies within min_step of the threshold (or at r_max),
-    and for thresholds far from the start doubling needs fewer judgements (covers) than the
+    and for a threshold far from the start doubling needs fewer judgements (covers) than the
     fixed first step."""
     monkeypatch.setattr(band_lp, "best_band_lp", lambda lp, bref, r, extra, rng: (bref, 1.0))
     lp = type("LP", (), {"system": type("S", (), {"n": 2})()})()
@@ -169,5 +169,27 @@ def test_grow_doubles_on_success_and_ends_within_min_step(monkeypatch, threshold
     assert threshold - radii[-1] < 1 / 32 or radii[-1] == 8.0
     fixed_radii, fixed_judged = run(0.5)
     assert threshold - fixed_radii[-1] < 1 / 32
-    if threshold > 2:
+    if threshold > 6:
         assert len(judged) < len(fixed_judged)
+
+
+ROOT = BENCH.parents[1]
+
+
+@pytest.mark.parametrize("name, path", [("oscillator", "examples/benchmarks/oscillator.toml"),
+                                        ("bicycle_steering_box", "examples/variants/bicycle_steering_box.toml")])
+def test_committed_homotopy_certificates_corner_switching_never_reaches_unsafe(name, path):
+    """The committed certificates of the continuation (oscillator, degree 6 at 3.5 sigma) and of
+    the bicycle variant: weights switching among random corners of the first box, from Theta's
+    corners and samples, never reach X_u (testing beside the proof, not a proof)."""
+    import json
+    cert = json.loads((ROOT / "certificates" / f"{name}.json").read_text())
+    s = load_system(ROOT / path)
+    bnn = BNN.load(s.weights_path, s.n)
+    box = cert["weights"]["boxes"][0]
+    lo = np.array([float(Fraction(v)) for v in box["lo"]])
+    hi = np.array([float(Fraction(v)) for v in box["hi"]])
+    rng = np.random.default_rng(5)
+    corners = [list(c) for c in itertools.product(*[(float(a), float(b)) for a, b in s.initial.box])]
+    starts = np.vstack([sample_region(s.initial, rng, 4), corners])
+    assert not _corner_switching_hits(s, bnn, lo, hi, rng, starts, t_final=5.0)

@@ -31,13 +31,19 @@ GOOD_MARGIN = 0.01       # a margin that ends the search over MUS
 RHO = 0.15          # the band: |B_ref| <= RHO * max |B_ref| over the samples
 W_SIGN = 0.05       # sign rows outside the band, relative to the margin t
 T_CAP = 1.0
-COEF_CAP = 100.0
+COEF_CAP = 100.0         # |coefficients| of B (y units, B = 1 at Theta's centre)
+COEF_CAP_SMOOTH = 1e4    # the cap with the second stage (which keeps the coefficients small)
 MAX_SIGN_ROWS = 4000     # sign rows outside the band, a random subset
+REGULARIZE = 0.5         # second stage: this fraction of the best margin, least sum |coefficients|
 
 
 def band_lp(lp, bref: np.ndarray, r: float, extra=None, rng=None, k_zero: int = 4000, mu: float = MUS[0]):
     """One band LP at radius r around the coefficient vector bref (y coordinates, the basis
-    of `lp`, a routes.network_route.NetworkBarrierLP). Returns (b, t) or (None, -inf)."""
+    of `lp`, a routes.network_route.NetworkBarrierLP). With `lp.smooth` set, a second stage
+    keeps REGULARIZE of the best margin and minimizes sum |coefficients| (cap COEF_CAP_SMOOTH).
+    Returns (b, t) or (None, -inf)."""
+    smooth = getattr(lp, "smooth", False)
+    cap = COEF_CAP_SMOOTH if smooth else COEF_CAP
     rng = rng or np.random.default_rng(0)
     M_lie, G_lie = _lie_features(lp)
     vmax = float(np.max(np.abs(M_lie @ bref))) or 1.0
@@ -77,10 +83,31 @@ def band_lp(lp, bref: np.ndarray, r: float, extra=None, rng=None, k_zero: int = 
     Mc, _ = lp.features(tc[None, :])
     res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A_ub, b_ub=np.zeros(len(A_ub)),
                   A_eq=np.hstack([Mc, np.zeros((1, 1))]), b_eq=[1.0],
-                  bounds=[(-COEF_CAP, COEF_CAP)] * nb + [(None, T_CAP)], method="highs")
+                  bounds=[(-cap, cap)] * nb + [(None, T_CAP)], method="highs")
     if res.status != 0:
         return None, -np.inf
-    return res.x[:nb], float(res.x[-1])
+    t_best = float(res.x[-1])
+    if smooth and t_best > 0:
+        b_small = _smallest_coefficients(A_ub, Mc, nb, REGULARIZE * t_best, cap)
+        if b_small is not None:
+            return b_small, REGULARIZE * t_best
+    return res.x[:nb], t_best
+
+
+def _smallest_coefficients(A_ub, Mc, nb, t, cap):
+    """Second stage: among the B with margin >= t on the same rows, the one with the smallest
+    sum of |coefficients| (the first stage's optimum is degenerate once t sits at its cap, and
+    a vertex far out gives a B that is steep between the samples). Variables [c, s, t]."""
+    k = len(A_ub)
+    I = np.eye(nb)
+    A = np.vstack([np.hstack([A_ub[:, :nb], np.zeros((k, nb)), A_ub[:, nb:]]),
+                   np.hstack([I, -I, np.zeros((nb, 1))]),
+                   np.hstack([-I, -I, np.zeros((nb, 1))])])
+    res = linprog(np.r_[np.zeros(nb), np.ones(nb), 0.0], A_ub=A, b_ub=np.zeros(len(A)),
+                  A_eq=np.hstack([Mc, np.zeros((1, nb + 1))]), b_eq=[1.0],
+                  bounds=[(-cap, cap)] * nb + [(0, None)] * nb + [(t, T_CAP)],
+                  method="highs")
+    return res.x[:nb] if res.status == 0 else None
 
 
 def best_band_lp(lp, bref, r, extra, rng):
@@ -129,8 +156,8 @@ def homotopy(lp, b0: np.ndarray, verify, log, step: float = 1.0, r_max: float = 
     """Grow the radius by band LPs. verify(b, r) returns True (the cover at r is complete),
     or the open leaves' centres (counterexamples). Without r_start, b0 is first made to
     verify at r = 0 (counterexample rounds); with it, b0 is known to verify at r_start.
-    The step halves on failure and doubles on success up to max_step (default: the first
-    step; so a system with room gets far in few steps).
+    The step halves on failure and doubles after two successes in a row, up to max_step
+    (default: the first step), so that a system with room gets far in few steps.
     Returns the verified steps [(r, b)] in increasing r ([] if even r = 0 fails)."""
     max_step = step if max_step is None else max_step
     rng = np.random.default_rng(seed)
@@ -159,11 +186,13 @@ def homotopy(lp, b0: np.ndarray, verify, log, step: float = 1.0, r_max: float = 
 
 def _grow(lp, steps, verify, log, step, r_max, min_step, rounds, t_min, deadline, rng, max_step):
     """From the last of `steps` (verified), r + step by band LPs; the step halves on failure
-    and doubles on success (at most max_step), and never reaches the smallest failed radius
-    (a bisection between the two once one has failed) nor goes beyond r_max."""
+    and doubles after two successes in a row (at most max_step); no step goes beyond r_max.
+    A radius that failed is tried again from a later B_ref: the band LP moves the zero set
+    only a little per step, so a failure says that the step was too long, not that the
+    radius is out of reach."""
     r_ok, bref = steps[-1]
     extra = np.zeros((0, lp.system.n))
-    r_fail = np.inf
+    streak = 0
     while step >= min_step and r_ok < r_max:
         step = min(step, r_max - r_ok)
         if deadline is not None and time.time() > deadline:
@@ -192,12 +221,12 @@ def _grow(lp, steps, verify, log, step, r_max, min_step, rounds, t_min, deadline
             log(f"  band LP r = {r:.4g}: verified")
             r_ok, bref = r, b
             steps.append((r, b))
-            step = min(2 * step, max_step)
+            streak += 1
+            if streak >= 2:     # two successes in a row at this step: try a longer one
+                step, streak = min(2 * step, max_step), 0
         else:
-            r_fail = r
             step /= 2
-        if r_ok + step >= r_fail:        # below the smallest failed radius: bisection
-            step = (r_fail - r_ok) / 2
+            streak = 0
     return steps
 
 

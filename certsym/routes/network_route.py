@@ -355,9 +355,11 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
             r_max: float = 8.0):
     """The whole network route: a sampled LP for the mean network (search at r = 0), the
     radius homotopy by band LPs judged by the rigorous cover (band_lp) at each degree of
-    `degrees` in turn, each continuing from the last verified B (default [deg_B]; measured:
-    degree 8 after 4 adds 0.03 to oscillator's radius at 30-90 s per LP), exact Theta/X_u claims for the B of the largest verified radius (or the
-    next ones down), phase 2 from that radius up. Time limits in seconds: time_budget (the
+    `degrees` in turn, each continuing from the last verified B (default [deg_B, deg_B + 2]
+    up to CONTINUE_UP_TO_N states, else [deg_B]; the continuation uses the band LP's second
+    stage, least coefficients, which took oscillator from 3.0 to 3.25 at degree 6), exact
+    Theta/X_u claims for the B of the largest verified radius (or the next ones down),
+    phase 2 from that radius up. Time limits in seconds: time_budget (the
     search), improve_budget (the homotopy, all degrees), phase2_time; end: a time.time()
     value that no stage starts after (each stage's budget is cut to it); r_max: the largest
     radius the homotopy tries.
@@ -370,7 +372,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         return end if stop is None else stop if end is None else min(stop, end)
 
     candidates, _ = search(system, bnn, deg_B, log, seed=seed, steps=0, deadline=until(time_budget))
-    degrees = degrees or [deg_B]
+    degrees = degrees or ([deg_B, deg_B + 2] if system.n <= CONTINUE_UP_TO_N else [deg_B])
     homotopy_end = until(improve_budget)
     failures = []
     for _, _, B_num in candidates:        # at r = 0 (steps=0): one candidate
@@ -379,10 +381,12 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
             if steps and homotopy_end is not None and time.time() > homotopy_end:
                 break
             stage = BandStage(system, bnn, deg, taylor_degree, seed, max_boxes, log)
+            stage.lp.smooth = k > 0     # the continuation: least coefficients (band_lp.band_lp)
             progress.phase(f"network route: radius homotopy by band LPs, degree {deg}")
             found = band_lp.homotopy(stage.lp, stage.coefficients(B_ok), stage.verify, log, r_max=r_max,
                                      deadline=homotopy_end, seed=seed, r_start=r_ok,
-                                     step=0.5 if r_ok is None else 0.25, max_step=2.0,
+                                     step=0.5 if r_ok is None else 0.125,
+                                     max_step=2.0 if r_ok is None else 0.5,
                                      min_step=1 / 32 if k == len(degrees) - 1 else 1 / 8)
             log(f"  band homotopy, degree {deg}: verified radii {', '.join(f'{r:.4g}' for r, _ in found)}")
             new = [(r, b, stage) for r, b in found if r_ok is None or r > r_ok]
@@ -427,4 +431,5 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
 
 
 BAND_SAMPLES = {1: 4000, 2: 20000, 3: 30000, 4: 40000}
+CONTINUE_UP_TO_N = 3     # up to this many states the homotopy continues at degree deg_B + 2
 VERIFY_BOXES = {1: 20_000, 2: 60_000, 3: 150_000, 4: 200_000}
