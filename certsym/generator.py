@@ -141,6 +141,7 @@ def _mass(cert: dict) -> Fraction:
 
 
 CHECK_SHARE = 0.1     # of --time-limit kept for the independent check
+LATE_SHARE = 0.5      # --route best: a later route starts after a certificate only with this share left
 
 
 def within(opts: Options, end: float | None) -> Options:
@@ -160,8 +161,9 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr, started: float
     mass is within SKIP_GAIN of 1, and the sos route's bisection stops once its S cannot beat it
     (find_radius). A summary line per route. NotCertified lists every route's failure.
     opts.time_limit bounds the whole run: every budget is cut to what is left (checked between
-    steps), CHECK_SHARE of it stays for the check, a route that has no time left is skipped,
-    and the best certificate found so far is kept. `started`: when the run began (default now;
+    steps), CHECK_SHARE of it stays for the check, a route that has no time left is skipped
+    (and, once a certificate is found, one with less than LATE_SHARE of the limit left: its
+    single SOS solves cannot be interrupted), and the best certificate found so far is kept. `started`: when the run began (default now;
     the API passes the time before loading the system)."""
     if opts.route not in ROUTES:
         raise CertsymError(f"unknown route {opts.route!r} ({', '.join(ROUTES)})")
@@ -178,6 +180,14 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr, started: float
             log(f"  {name} route skipped: the time limit of {opts.time_limit:g} s was reached")
             continue
         beat = max(map(_mass, results), default=None)
+        if beat is not None and end is not None and end - time.time() < LATE_SHARE * opts.time_limit:
+            # one SOS solve or exact stage cannot be interrupted and can take minutes: a later
+            # route that starts with little time left would overrun the limit
+            failures.append(f"{name} route: not started, less than {LATE_SHARE:.0%} of the time "
+                            f"limit was left after a certificate was found")
+            log(f"  {name} route skipped: a certificate is found and less than {LATE_SHARE:.0%} of "
+                f"the time limit of {opts.time_limit:g} s is left")
+            continue
         if beat is not None and 1 - beat <= SKIP_GAIN:
             log(f"  {name} route skipped: the mass found, >= {mass_text(beat)}, leaves at most "
                 f"{float(1 - beat):.2g} to gain")

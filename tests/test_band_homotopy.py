@@ -193,3 +193,33 @@ def test_committed_homotopy_certificates_corner_switching_never_reaches_unsafe(n
     corners = [list(c) for c in itertools.product(*[(float(a), float(b)) for a, b in s.initial.box])]
     starts = np.vstack([sample_region(s.initial, rng, 4), corners])
     assert not _corner_switching_hits(s, bnn, lo, hi, rng, starts, t_final=5.0)
+
+
+def test_later_route_not_started_late_after_a_certificate(monkeypatch):
+    """--route best: once the network route has a certificate and less than LATE_SHARE of the
+    time limit is left, the sos route (whose SOS solves cannot be interrupted) is not started;
+    with enough time left it is."""
+    import time as _time
+    from certsym import generator as G
+    s = load_system(BENCH / "unstable_lds.toml")
+    fake = {"barrier": {}, "weights": {"mass_lower_bound": "1/2", "boxes": [{"radius": "1", "lo": [], "hi": []}]},
+            "meta": {"phase2": {}}}
+    calls = []
+
+    def network(system, bnn, opts, log, beat=None):
+        calls.append("network")
+        return fake
+
+    def sos(system, bnn, opts, log, beat=None):
+        calls.append("sos")
+        raise G.NotCertified("stub")
+
+    monkeypatch.setattr(G, "_network", network)
+    monkeypatch.setattr(G, "_sos", sos)
+    monkeypatch.setattr(G, "extend", lambda cert, *a, **k: cert)
+    opts = G.Options(route="best", time_limit=100.0)
+    G.both(s, None, opts, log=quiet, started=_time.time() - 60)    # 30 s of 90 left
+    assert calls == ["network"]
+    calls.clear()
+    G.both(s, None, opts, log=quiet, started=_time.time())
+    assert calls == ["network", "sos"]
