@@ -163,8 +163,9 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr, started: float
     opts.time_limit bounds the whole run: every budget is cut to what is left (checked between
     steps), CHECK_SHARE of it stays for the check, a route that has no time left is skipped
     (and, once a certificate is found, one with less than LATE_SHARE of the limit left: its
-    single SOS solves cannot be interrupted), and the best certificate found so far is kept. `started`: when the run began (default now;
-    the API passes the time before loading the system)."""
+    single SOS solves cannot be interrupted), and the best certificate found so far is kept.
+    `started`: when the run began (default now; the API passes the time before loading the
+    system)."""
     if opts.route not in ROUTES:
         raise CertsymError(f"unknown route {opts.route!r} ({', '.join(ROUTES)})")
     if opts.time_limit is not None and not opts.time_limit > 0:

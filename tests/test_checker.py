@@ -529,10 +529,12 @@ REPO_CERTS = sorted((ROOT / "certificates").glob("*.json"))
 
 @pytest.mark.parametrize("path", REPO_CERTS, ids=[p.stem for p in REPO_CERTS])
 def test_repository_certificates(path):
-    """The generator's certificates check against their system files; a nudged B does not."""
+    """The generator's certificates check against their system files (benchmarks or variants);
+    a nudged B does not."""
     cert = json.loads(path.read_text())
-    toml = ROOT / "examples" / "benchmarks" / f"{path.stem}.toml"
-    accepts(cert, system_path=str(toml) if toml.exists() else None)
+    toml = next(p for p in (ROOT / "examples" / d / f"{path.stem}.toml" for d in ("benchmarks", "variants"))
+                if p.exists())
+    accepts(cert, system_path=str(toml))
     term = cert["barrier"]["B"][-1]
     term[1] = str(Fraction(term[1]) + Fraction(1, 10**12))
     rejects(cert, "identity fails")

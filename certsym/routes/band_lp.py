@@ -42,7 +42,7 @@ def band_lp(lp, bref: np.ndarray, r: float, extra=None, rng=None, k_zero: int = 
     of `lp`, a routes.network_route.NetworkBarrierLP). With `lp.smooth` set, a second stage
     keeps REGULARIZE of the best margin and minimizes sum |coefficients| (cap COEF_CAP_SMOOTH).
     Returns (b, t) or (None, -inf)."""
-    smooth = getattr(lp, "smooth", False)
+    smooth = lp.smooth
     cap = COEF_CAP_SMOOTH if smooth else COEF_CAP
     rng = rng or np.random.default_rng(0)
     M_lie, G_lie = _lie_features(lp)

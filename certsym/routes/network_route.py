@@ -115,6 +115,7 @@ class NetworkBarrierLP:
         self.basis = P.monomials(system.n, deg_B)
         self.f = dynamics_function(system)
         self.samples = samples
+        self.smooth = False      # band LPs: the second stage, least coefficients (band_lp.band_lp)
         f0, f1 = [], []
         for expr in system.dynamics:
             f0.append(sp.lambdify([system.xs], expr.subs(system.u, 0), "numpy"))
@@ -316,7 +317,7 @@ class BandStage:
     """The homotopy at one degree of B: the scaled problem (Taylor models, set claims), the
     band LP's samples and basis, the cover as the judge, the certificate of a verified step."""
 
-    def __init__(self, system, bnn, deg, taylor_degree, seed, max_boxes, log):
+    def __init__(self, system, bnn, deg, taylor_degree, seed, max_boxes, log, smooth: bool = False):
         n = self.n = system.n
         self.system, self.bnn, self.deg, self.taylor_degree, self.log = system, bnn, deg, taylor_degree, log
         zero = P.context(n).from_dict({})
@@ -326,6 +327,7 @@ class BandStage:
         self.root = cover_root(system)
         samples = Samples(system, np.random.default_rng(seed + 2), BAND_SAMPLES.get(n, 40000))
         self.lp = NetworkBarrierLP(system, bnn, deg, samples)
+        self.lp.smooth = smooth      # the continuation at a higher degree uses the second stage
         self.budget = min(max_boxes, VERIFY_BOXES.get(n, 200_000))
 
     def coefficients(self, B: dict) -> np.ndarray:
@@ -357,7 +359,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     radius homotopy by band LPs judged by the rigorous cover (band_lp) at each degree of
     `degrees` in turn, each continuing from the last verified B (default [deg_B, deg_B + 2]
     up to CONTINUE_UP_TO_N states, else [deg_B]; the continuation uses the band LP's second
-    stage, least coefficients, which took oscillator from 3.0 to 3.25 at degree 6), exact
+    stage, least coefficients, which took oscillator from 3.0 to 3.5 at degree 6), exact
     Theta/X_u claims for the B of the largest verified radius (or the next ones down),
     phase 2 from that radius up. Time limits in seconds: time_budget (the
     search), improve_budget (the homotopy, all degrees), phase2_time; end: a time.time()
@@ -380,8 +382,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         for k, deg in enumerate(degrees):
             if steps and homotopy_end is not None and time.time() > homotopy_end:
                 break
-            stage = BandStage(system, bnn, deg, taylor_degree, seed, max_boxes, log)
-            stage.lp.smooth = k > 0     # the continuation: least coefficients (band_lp.band_lp)
+            stage = BandStage(system, bnn, deg, taylor_degree, seed, max_boxes, log, smooth=k > 0)
             progress.phase(f"network route: radius homotopy by band LPs, degree {deg}")
             found = band_lp.homotopy(stage.lp, stage.coefficients(B_ok), stage.verify, log, r_max=r_max,
                                      deadline=homotopy_end, seed=seed, r_start=r_ok,

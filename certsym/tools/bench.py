@@ -198,6 +198,14 @@ def update_readme(table: str, readme: Path, begin: str = README_BEGIN, end: str 
     certificate.atomic_write_text(readme, text)
 
 
+def keep_other_rows(previous: list[dict], rows: list[dict]) -> list[dict]:
+    """The rows run now replace theirs among the previous results; the rows of benchmarks not
+    run now are kept (so the tables stay complete), in ORDER, unknown names last."""
+    old = {r["name"]: r for r in previous}
+    old.update({r["name"]: r for r in rows})
+    return [old[n] for n in ORDER if n in old] + [r for n, r in old.items() if n not in ORDER]
+
+
 def main(names: list[str], layout: Layout, extra: list[str], log=print, jobs: int = 1) -> int:
     """Run the named benchmarks (default all the examples), `jobs` at a time. Rows of
     benchmarks not run now are kept from the previous results file, so the tables stay
@@ -212,9 +220,7 @@ def main(names: list[str], layout: Layout, extra: list[str], log=print, jobs: in
         rows = [f.result() for f in tqdm(futures, desc="benchmarks", unit="system", disable=None)]
     previous = layout.results / "bench.json"
     if previous.exists() and set(names) != set(everything):
-        old = {r["name"]: r for r in json.loads(previous.read_text()).get("rows", [])}
-        old.update({r["name"]: r for r in rows})
-        rows = [old[n] for n in ORDER if n in old] + [r for n, r in old.items() if n not in ORDER]
+        rows = keep_other_rows(json.loads(previous.read_text()).get("rows", []), rows)
     total = sum(r.get("time_generate_s", 0) + r.get("time_check_s", 0) for r in rows)
     results = {"rows": rows, "total_time_s": round(total, 1), "jobs": jobs}
     certificate.atomic_write_text(layout.results / "bench.json", json.dumps(results, indent=1) + "\n")
@@ -305,10 +311,7 @@ def phase1(names: list[str], layout: Layout, log=print) -> int:
         rows.append(row)
     previous = layout.results / "phase1.json"
     if previous.exists() and set(names) != set(layout.names()):
-        # rows of benchmarks not run now are kept, so the table stays complete
-        old = {r["name"]: r for r in json.loads(previous.read_text())}
-        old.update({r["name"]: r for r in rows})
-        rows = [old[n] for n in ORDER if n in old] + [r for n, r in old.items() if n not in ORDER]
+        rows = keep_other_rows(json.loads(previous.read_text()), rows)
     table = phase1_table(rows)
     certificate.atomic_write_text(layout.results / "phase1.json", json.dumps(rows, indent=1) + "\n")
     if layout.readme is not None:
