@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 from fractions import Fraction
 from pathlib import Path
 
-from certsym import checker, executor, progress
+from certsym import checker, deadline, executor, progress
 from certsym.checker.network import decimal_down, mass_text
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
@@ -161,9 +161,10 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr, started: float
     mass is within SKIP_GAIN of 1, and the sos route's bisection stops once its S cannot beat it
     (find_radius). A summary line per route. NotCertified lists every route's failure.
     opts.time_limit bounds the whole run: every budget is cut to what is left (checked between
-    steps), CHECK_SHARE of it stays for the check, a route that has no time left is skipped
-    (and, once a certificate is found, one with less than LATE_SHARE of the limit left: its
-    single SOS solves cannot be interrupted), and the best certificate found so far is kept.
+    steps; an SOS solve runs in a child process killed at the end: certsym.deadline),
+    CHECK_SHARE of it stays for the check, a route that has no time left is skipped (and,
+    once a certificate is found, one with less than LATE_SHARE of the limit left: it would
+    most likely be stopped before it ends), and the best certificate found so far is kept.
     `started`: when the run began (default now; the API passes the time before loading the
     system)."""
     if opts.route not in ROUTES:
@@ -182,8 +183,8 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr, started: float
             continue
         beat = max(map(_mass, results), default=None)
         if beat is not None and end is not None and end - time.time() < LATE_SHARE * opts.time_limit:
-            # one SOS solve or exact stage cannot be interrupted and can take minutes: a later
-            # route that starts with little time left would overrun the limit
+            # a later route that starts with little time left would most likely be stopped
+            # (certsym.deadline) before it produces anything
             failures.append(f"{name} route: not started, less than {LATE_SHARE:.0%} of the time "
                             f"limit was left after a certificate was found")
             log(f"  {name} route skipped: a certificate is found and less than {LATE_SHARE:.0%} of "
@@ -195,7 +196,8 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr, started: float
             continue
         t0 = time.time()
         try:
-            results.append(route(system, bnn, within(opts, end), log, beat=beat))
+            with deadline.hard(end):
+                results.append(route(system, bnn, within(opts, end), log, beat=beat))
             log(f"  {name} route: {summary(results[-1])} ({time.time() - t0:.0f} s)")
         except NotCertified as exc:
             failures.append(f"{name} route: {exc}")
@@ -204,7 +206,8 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr, started: float
         raise NotCertified("; ".join(failures))
     cert = max(results, key=lambda c: Fraction(c["weights"]["mass_lower_bound"]))
     if end is None or time.time() < end:
-        cert = extend(cert, system, bnn, within(opts, end), log)
+        with deadline.hard(end):
+            cert = extend(cert, system, bnn, within(opts, end), log)
     else:
         log(f"  the union is skipped: the time limit of {opts.time_limit:g} s was reached")
     if failures:

@@ -19,6 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from certsym import progress
+from certsym.deadline import TimeLimitReached
 from certsym.errors import CertsymError
 from certsym.phase1 import exact as X
 from certsym.phase1.sos_program import FixedPoly, LinPoly, SOSProgram, encode_monomials, solve
@@ -169,6 +170,8 @@ def prove_set_claims(prob, B_y, log) -> list[dict]:
     def prove(target, ineqs, eqs, what):
         try:
             return prove_sos(target, ineqs, eqs, D_set, n, what)
+        except TimeLimitReached:
+            raise
         except CertsymError:
             return prove_sos(target, ineqs, eqs, D_set + 2, n, what)
 
@@ -177,6 +180,8 @@ def prove_set_claims(prob, B_y, log) -> list[dict]:
         (a small unsafe ball far from the centre is ill-conditioned in the global one)."""
         try:
             return to_x(prove(target, ineqs, eqs, what), prob.center, prob.scale, n)
+        except TimeLimitReached:
+            raise
         except CertsymError:
             if frame is None:
                 raise

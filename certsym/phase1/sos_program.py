@@ -21,6 +21,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sps
 
+from certsym import deadline
 from certsym.errors import CertsymError
 
 RADIX = 64          # exponents stay below this in every program
@@ -166,16 +167,29 @@ def solve(problem: cp.Problem, what: str, accept_inaccurate: bool = False) -> bo
     """Solve with Clarabel at tight tolerances; True for status 'optimal'.
 
     A search step may take 'optimal_inaccurate' as a hint (accept_inaccurate): nothing it
-    yields counts until the exact stage, which never accepts it.
+    yields counts until the exact stage, which never accepts it. Under a deadline
+    (certsym.deadline.hard) the solve runs in a child process killed at the deadline
+    (TimeLimitReached); the variables' values come back from it.
     """
+    if deadline.current() is None:
+        return _solve_here(problem, what, accept_inaccurate)[0]
+    ok, status, values = deadline.bounded(_solve_here, problem, what, accept_inaccurate,
+                                          what=f"an SOS solve ({what})")
+    for var, value in zip(problem.variables(), values):
+        var.save_value(value)
+    problem._status = status
+    return ok
+
+
+def _solve_here(problem: cp.Problem, what: str, accept_inaccurate: bool):
+    """(ok, status, the variables' values) of a solve in this process."""
     try:
         warnings.filterwarnings("ignore", message="Solution may be inaccurate")
         problem.solve(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9,
                       max_iter=400)
     except cp.error.SolverError:
-        return False
+        return False, problem.status, [v.value for v in problem.variables()]
     except Exception as exc:                                  # pragma: no cover
         raise CertsymError(f"{what}: solver failed ({type(exc).__name__}: {exc})") from None
-    if accept_inaccurate and problem.status == cp.OPTIMAL_INACCURATE:
-        return True
-    return problem.status == cp.OPTIMAL
+    ok = problem.status == cp.OPTIMAL or (accept_inaccurate and problem.status == cp.OPTIMAL_INACCURATE)
+    return ok, problem.status, [v.value for v in problem.variables()]

@@ -9,6 +9,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from certsym.deadline import TimeLimitReached
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.io.controller import BNN
@@ -77,7 +78,7 @@ def certify_barrier(system: System, bnn: BNN, deg_p: int = 2, deg_B: int = 2,
                                     max(search_time - (time.time() - t0), search_time / 4))
             break
         except NotCertified as exc:
-            if k + 1 == len(degrees):
+            if k + 1 == len(degrees) or isinstance(exc, TimeLimitReached):
                 raise
             log(f"  deg B = {deg_B}: {exc}; trying deg B = {degrees[k + 1]}")
     t_search = time.time() - t0
@@ -93,6 +94,8 @@ def certify_barrier(system: System, bnn: BNN, deg_p: int = 2, deg_B: int = 2,
         try:
             claims = prove_claims(prob, search.D_lie, B_y, gamma_q, log)
             break
+        except TimeLimitReached:
+            raise
         except CertsymError as exc:
             failures.append(f"gamma {float(gamma_q):.4g}: {exc}")
             log(f"  candidate gamma = {float(gamma_q):.5g} not certified: {exc}")

@@ -1,0 +1,95 @@
+"""The hard end of a run (certsym/deadline.py): under a deadline a step runs in a forked child
+that is killed when the deadline passes; SOS solves there give the same values as in this
+process; `generate --time-limit` stops a run stuck in an SOS solve with the reason."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from certsym import deadline
+from certsym import generator as G
+from certsym.errors import NotCertified
+from certsym.phase1 import sos_program
+
+BENCH = Path(__file__).resolve().parents[1] / "examples" / "benchmarks"
+
+
+def _fail():
+    raise ValueError("from the child")
+
+
+def _sleep_then(value, seconds=60.0):
+    time.sleep(seconds)
+    return value
+
+
+def test_without_a_deadline_the_call_runs_here():
+    assert deadline.current() is None
+    assert deadline.bounded(os.getpid) == os.getpid()
+
+
+def test_under_a_deadline_the_call_runs_in_a_child_and_errors_come_back():
+    with deadline.hard(time.time() + 120):
+        assert deadline.bounded(os.getpid) != os.getpid()
+        assert deadline.bounded(np.arange, 4).tolist() == [0, 1, 2, 3]
+        with pytest.raises(ValueError, match="from the child"):
+            deadline.bounded(_fail)
+
+
+def test_past_deadline_raises_without_calling():
+    with deadline.hard(time.time() - 1):
+        with pytest.raises(deadline.TimeLimitReached, match="before a step"):
+            deadline.bounded(_fail)
+
+
+def test_a_stuck_child_is_killed_at_the_deadline():
+    t0 = time.time()
+    with deadline.hard(t0 + 0.5):
+        with pytest.raises(deadline.TimeLimitReached, match="during a step"):
+            deadline.bounded(_sleep_then, 1)
+    assert time.time() - t0 < 30          # the child sleeps for 60 s
+
+
+def test_an_inner_deadline_never_extends_the_outer_one():
+    with deadline.hard(100.0):
+        with deadline.hard(200.0):
+            assert deadline.current() == 100.0
+        with deadline.hard(None):
+            assert deadline.current() == 100.0
+        with deadline.hard(50.0):
+            assert deadline.current() == 50.0
+    assert deadline.current() is None
+
+
+def _sdp():
+    X = cp.Variable((3, 3), symmetric=True)
+    s = cp.Variable()
+    C = np.array([[2.0, 1, 0], [1, 3, 1], [0, 1, 1]])
+    return cp.Problem(cp.Maximize(cp.trace(C @ X) - s), [X >> 0, cp.trace(X) <= 1 + s, s >= 0, s <= 2]), X, s
+
+
+def test_sos_solve_in_a_child_returns_the_same_values():
+    pr, X, s = _sdp()
+    assert sos_program.solve(pr, "test")
+    here = (X.value.copy(), float(s.value), pr.status)
+    pr2, X2, s2 = _sdp()
+    with deadline.hard(time.time() + 120):
+        assert sos_program.solve(pr2, "test")
+    assert np.array_equal(here[0], X2.value) and here[1] == float(s2.value) and pr2.status == here[2]
+
+
+def test_generate_stops_inside_a_stuck_sos_solve(monkeypatch):
+    """The sos route's solves never return (stubbed to sleep): the run ends at its limit with
+    the reason instead of hanging."""
+    monkeypatch.setattr(sos_program, "_solve_here", lambda *a: _sleep_then(None, 600))
+    system, bnn = G.load(BENCH / "unstable_lds.toml")
+    t0 = time.time()
+    with pytest.raises(NotCertified, match="time limit"):
+        G.both(system, bnn, G.Options(route="sos", time_limit=8.0), log=lambda *a: None, started=t0)
+    assert time.time() - t0 < 60
