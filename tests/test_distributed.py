@@ -54,13 +54,19 @@ def cluster():
         yield c
 
 
-def _cover(cert, name: str):
+def _nodes(cover: tuple) -> bytes:
+    return cover[0]
+
+
+def _cover(cert, name: str, max_boxes: int = 200_000):
     system, bnn = certsym.load_system(ROOT / "examples" / "benchmarks" / f"{name}.toml")
     tests = leaf_tests_for(cert, system, cert["weights"]["target"])
     box = cert["weights"]["boxes"][0]
     W = weight_box(bnn, lo_vec=[Fraction(v) for v in box["lo"]], hi_vec=[Fraction(v) for v in box["hi"]])
-    c = C.build_cover(tests, bnn, W, C.cover_root(system), 200_000)
-    return _dump(C.encode_cover(c, cert["weights"]["target"])) + np.asarray(c.level_points).tobytes()
+    c = C.build_cover(tests, bnn, W, C.cover_root(system), max_boxes)
+    if not c.complete:
+        return c.leaves, c.open_boxes.tobytes()
+    return _dump(C.encode_cover(c, cert["weights"]["target"])), np.asarray(c.level_points).tobytes()
 
 
 def test_check_on_two_workers_equals_one_process(cert, tampered, cluster):
@@ -78,18 +84,22 @@ def test_check_on_two_workers_equals_one_process(cert, tampered, cluster):
 
 
 def test_cover_on_two_workers_equals_one_process(cert, cluster, monkeypatch):
-    """The generator's cover, its levels in chunks of 32 boxes on the cluster: the same nodes
-    and level points as in one process (in one piece)."""
-    one = _cover(cert, "dubins_car")
-    monkeypatch.setattr(C, "CHUNK_ROWS", 32)
-    monkeypatch.setattr(C, "SPREAD_ROWS", 64)
+    """The generator's cover handed out as groups of 8 subtrees from the first level of 64
+    boxes, on the cluster: the same nodes and level points as in one process with the same
+    grouping, and the same nodes as without groups (each box's subtree depends on it alone)."""
+    whole = _cover(cert, "dubins_car")
+    monkeypatch.setattr(C, "GROUP_BOXES", 8)
+    monkeypatch.setattr(C, "SPREAD_BOXES", 64)
+    one, cut_one = _cover(cert, "dubins_car"), _cover(cert, "dubins_car", 1200)
     with executor.using(scheduler=cluster.scheduler_address) as ex:
         calls = []
         real = ex.map
         monkeypatch.setattr(ex, "map", lambda *a, **k: calls.append(len(a[2])) or real(*a, **k))
-        two = _cover(cert, "dubins_car")
-    assert calls and max(calls) > 2, calls           # levels were cut into chunks
+        two, cut_two = _cover(cert, "dubins_car"), _cover(cert, "dubins_car", 1200)
+    assert calls and max(calls) > 2, calls           # subtrees were handed out in groups
     assert two == one
+    assert isinstance(cut_one[0], int) and cut_two == cut_one   # cut by the budget: the same open boxes
+    assert _nodes(two) == _nodes(whole)
 
 
 class KillOnce(WorkerPlugin):

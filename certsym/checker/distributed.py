@@ -5,13 +5,16 @@ Executor(workers, scheduler).map(fn, shared, chunks) returns [fn(shared, c) for 
 chunk order, whoever computed them: with one worker and no scheduler exactly that list
 comprehension in this process (dask is not imported); otherwise a local cluster of `workers`
 single-threaded worker processes (LocalCluster, forked), or the cluster of a scheduler address,
-started in the background; this process computes chunks from the end of the list until the
-cluster runs, then only hands out chunks. A chunk whose worker dies is re-run by dask (or here,
+started in the background; map waits up to START_WAIT for it (computing here meanwhile
+starves its start of the GIL), computes chunks from the end of the list only while there is
+no cluster, and otherwise only hands out chunks. A chunk whose worker dies is re-run by dask (or here,
 when dask gives up or the cluster is gone), so the list is the same. The chunks are fixed by the caller, independent of the workers; fn must be pure. The
 checker verifies that every chunk answered for all of its items (cover.py)."""
 
 import multiprocessing
 import threading
+
+START_WAIT = 60.0  # seconds map waits for the cluster to start before computing here
 
 
 class Executor:
@@ -60,6 +63,9 @@ class Executor:
                 if progress is not None:
                     progress(i + 1, n)
             return [results[i] for i in range(n)]
+        # the cluster's start (a background thread) needs the GIL: computing chunks here
+        # meanwhile starved it (a local cluster was ready after 33 s instead of 0.1 s), so wait
+        self.ready.wait(START_WAIT)
         run = _Run(self, fn, shared, chunks)
         while len(run.results) < n:
             run.start_cluster()

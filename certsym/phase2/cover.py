@@ -16,8 +16,8 @@ from certsym.phase2.network_bounds import WeightBox
 from certsym.poly import polynomial as P
 
 
-CHUNK_ROWS = 512    # boxes per chunk of a level (fixed: the chunks do not depend on the workers)
-SPREAD_ROWS = 2048  # levels of fewer boxes are classified here: a round trip would cost more
+SPREAD_BOXES = 8192  # from the first level with this many boxes to test, subtrees are handed out
+GROUP_BOXES = 1024   # boxes per group of subtrees (fixed: the groups do not depend on the workers)
 
 
 @dataclass
@@ -30,78 +30,127 @@ class Cover:
     level_points: np.ndarray | None = None     # centres of the 'cond'/'tube' leaves
 
 
+@dataclass
+class _Grown:
+    """The subtrees of a list of boxes, grown breadth first (_grow): per box its preorder
+    nodes with None for a box left open; the open boxes in that preorder, with their depths."""
+    trees: list
+    leaves: int
+    tested: int
+    open_lo: np.ndarray
+    open_hi: np.ndarray
+    open_depth: np.ndarray
+    too_deep: bool
+    level_points: list
+
+
 def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_000,
                 max_depth: int = 40) -> Cover:
-    """Adaptive k-d tree, breadth first; split the widest side (relative to the root)."""
+    """Adaptive k-d tree; split the widest side (relative to the root) at its midpoint. Grown
+    breadth first here until a level has SPREAD_BOXES boxes to test; from then on in rounds:
+    the open (untested) boxes in fixed groups of GROUP_BOXES through the run's executor, each
+    group grown with its share (by boxes) of the budget left, until none is open, or the
+    budget cannot test the open boxes (as breadth first: the cover is incomplete when a
+    level's boxes would exceed max_boxes), or a box would exceed max_depth. Each box's subtree
+    depends on that box alone, and every round on the boxes and constants alone: the cover is
+    the same for any executor (and, when complete, the same tree as breadth first)."""
     rlo = np.array([a for a, _ in root], float)
     rhi = np.array([b for _, b in root], float)
     width0 = np.maximum(rhi - rlo, 1e-300)
-    lo, hi = rlo[None, :].copy(), rhi[None, :].copy()
-    ids = np.zeros(1, np.int64)
-    # node table: kind (0 leaf / 1 split), reason, dim, at, children
-    reason = {}
-    split = {}
-    next_id = 1
-    total = 0
-    complete = True
-    depth = 0
-    level = []
+    g = _grow(tests, bnn, W, rlo[None, :], rhi[None, :], np.zeros(1, np.int64), width0,
+              max_boxes, max_depth, SPREAD_BOXES)
+    tree, leaves, tested, levels = g.trees[0], g.leaves, g.tested, list(g.level_points)
+    lo, hi, dep, too_deep = g.open_lo, g.open_hi, g.open_depth, g.too_deep
+    while lo.shape[0] and not too_deep and tested + lo.shape[0] <= max_boxes:
+        n, left = lo.shape[0], max_boxes - tested
+        chunks = [(lo[i:i + GROUP_BOXES], hi[i:i + GROUP_BOXES], dep[i:i + GROUP_BOXES], width0,
+                   (left * min(GROUP_BOXES, n - i)) // n, max_depth) for i in range(0, n, GROUP_BOXES)]
+        progress.detail(f"cover: {tested} boxes tested, {n} open in {len(chunks)} groups of subtrees")
+        parts = executor.current().map(grow_chunk, (tests, bnn, W), chunks)
+        tree = _graft(tree, [t for part in parts for t in part.trees])
+        leaves += sum(part.leaves for part in parts)
+        tested += sum(part.tested for part in parts)
+        levels += [p for part in parts for p in part.level_points]
+        lo, hi = np.vstack([part.open_lo for part in parts]), np.vstack([part.open_hi for part in parts])
+        dep = np.concatenate([part.open_depth for part in parts])
+        too_deep = any(part.too_deep for part in parts)
+    if lo.shape[0]:
+        return Cover(root, [], leaves, False, np.stack([lo, hi], 2))
+    return Cover(root, tree, leaves, True, level_points=np.vstack(levels))
+
+
+def grow_chunk(shared: tuple, chunk: tuple) -> _Grown:
+    """One group of subtrees grown within its budget (pure: the same answer wherever it runs)."""
+    tests, bnn, W = shared
+    lo, hi, dep, width0, budget, max_depth = chunk
+    return _grow(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, None)
+
+
+def _graft(tree: list, subtrees: list) -> list:
+    """The preorder list `tree` with its open boxes (None), in order, replaced by `subtrees`."""
+    it = iter(subtrees)
+    out = [node for part in tree for node in (next(it) if part is None else [part])]
+    if next(it, False) is not False:
+        raise AssertionError("cover: more subtrees than open boxes")    # pragma: no cover
+    return out
+
+
+def _grow(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at) -> _Grown:
+    """The subtrees of the boxes [lo, hi] (depths dep), breadth first, while the boxes tested
+    stay within `budget` and no box passes max_depth: the first level that would exceed the
+    budget (or, with stop_at, that has stop_at boxes) is left open, untested."""
+    n0 = lo.shape[0]
+    ids = np.arange(n0, dtype=np.int64)
+    reason, split = {}, {}
+    next_id, total, level, too_deep = n0, 0, [], False
     while lo.shape[0]:
+        if total + lo.shape[0] > budget or (stop_at is not None and lo.shape[0] >= stop_at):
+            break
         total += lo.shape[0]
-        progress.detail(f"cover level {depth}: {total} boxes tested, {lo.shape[0]} to test")
-        code = classify(tests, bnn, W, lo, hi)
+        progress.detail(f"cover level {int(dep.max())}: {total} boxes tested, {lo.shape[0]} to test")
+        code = tests.classify(bnn, W, lo, hi)
         done = code != 0
         level.append((lo[code == 3] + hi[code == 3]) / 2)
         for k in np.flatnonzero(done):
             reason[int(ids[k])] = int(code[k])
-        lo, hi, ids = lo[~done], hi[~done], ids[~done]
+        lo, hi, ids, dep = lo[~done], hi[~done], ids[~done], dep[~done]
         if not lo.shape[0]:
             break
-        depth += 1
-        if total + 2 * lo.shape[0] > max_boxes or depth > max_depth:
-            complete = False
+        too_deep = bool((dep + 1 > max_depth).any())
+        if too_deep:
             break
-        dim = np.argmax((hi - lo) / width0, axis=1)
+        axis = np.argmax((hi - lo) / width0, axis=1)
         rows = np.arange(lo.shape[0])
-        at = (lo[rows, dim] + hi[rows, dim]) / 2
+        at = (lo[rows, axis] + hi[rows, axis]) / 2
         left_hi, right_lo = hi.copy(), lo.copy()
-        left_hi[rows, dim] = at
-        right_lo[rows, dim] = at
+        left_hi[rows, axis] = at
+        right_lo[rows, axis] = at
         child = next_id + 2 * rows
         for k in range(lo.shape[0]):
-            split[int(ids[k])] = (int(dim[k]), float(at[k]), int(child[k]), int(child[k]) + 1)
+            split[int(ids[k])] = (int(axis[k]), float(at[k]), int(child[k]), int(child[k]) + 1)
         next_id += 2 * lo.shape[0]
-        lo = np.vstack([lo, right_lo])
-        hi = np.vstack([left_hi, hi])
-        ids = np.concatenate([child, child + 1])
-    if not complete:
-        return Cover(root, [], len(reason), False, np.stack([lo, hi], 2))
-    nodes = []
-    stack = [0]
-    while stack:
-        node = stack.pop()
-        if node in split:
-            d, a, l, r = split[node]
-            nodes.append(("s", d, a))
-            stack.append(r)
-            stack.append(l)
-        else:
-            nodes.append(("l", reason[node]))
-    return Cover(root, nodes, len(reason), True, level_points=np.vstack(level))
-
-
-def classify_chunk(shared: tuple, chunk: tuple) -> np.ndarray:
-    tests, bnn, W = shared
-    return tests.classify(bnn, W, *chunk)
-
-
-def classify(tests: LeafTests, bnn, W: WeightBox, lo, hi) -> np.ndarray:
-    """tests.classify over the boxes, in chunks of CHUNK_ROWS through the run's executor (each
-    box's code depends on that box alone: the same codes for any chunking and any worker)."""
-    if lo.shape[0] < max(SPREAD_ROWS, 2 * CHUNK_ROWS) or not executor.current().parallel:
-        return tests.classify(bnn, W, lo, hi)
-    chunks = [(lo[i:i + CHUNK_ROWS], hi[i:i + CHUNK_ROWS]) for i in range(0, lo.shape[0], CHUNK_ROWS)]
-    return np.concatenate(executor.current().map(classify_chunk, (tests, bnn, W), chunks))
+        lo, hi = np.vstack([lo, right_lo]), np.vstack([left_hi, hi])
+        ids, dep = np.concatenate([child, child + 1]), np.concatenate([dep, dep]) + 1
+    open_at = {int(i): k for k, i in enumerate(ids.tolist())} if lo.shape[0] else {}
+    trees, order = [], []
+    for r in range(n0):
+        nodes, stack = [], [r]
+        while stack:
+            node = stack.pop()
+            if node in split:
+                d, a, left, right = split[node]
+                nodes.append(("s", d, a))
+                stack.append(right)
+                stack.append(left)
+            elif node in open_at:
+                nodes.append(None)
+                order.append(open_at[node])
+            else:
+                nodes.append(("l", reason[node]))
+        trees.append(nodes)
+    perm = np.array(order, dtype=np.int64)
+    return _Grown(trees, len(reason), total, lo[perm], hi[perm], dep[perm], too_deep,
+                  [p for p in level if len(p)] or [np.zeros((0, len(width0)))])
 
 
 def reason_name(code: int, target: str) -> str:
