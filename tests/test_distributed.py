@@ -102,6 +102,37 @@ def test_cover_on_two_workers_equals_one_process(cert, cluster, monkeypatch):
     assert _nodes(two) == _nodes(whole)
 
 
+def test_union_search_on_two_workers_equals_one_process(cluster, monkeypatch):
+    """The weight-space union (slabs verified BATCH at a time through the executor, each cover
+    built whole in the process that runs it): the same slabs tested, with the same verdicts
+    and covers, and the same section on the cluster as in one process."""
+    from certsym.phase2 import unions
+    from certsym.phase2.section import extend_weights
+    name = "pendulum_all"
+    doc = json.loads((ROOT / "certificates" / f"{name}.json").read_text())
+    system, bnn = certsym.load_system(ROOT / "examples" / "benchmarks" / f"{name}.toml")
+    first = {**doc["weights"], "boxes": doc["weights"]["boxes"][:1]}
+
+    def union(ex):
+        seen, real = [], ex.map
+
+        def record(fn, shared, chunks, progress=None):
+            out = real(fn, shared, chunks, progress)
+            if fn is unions.verify_chunk:
+                seen.extend((c, None if r is None else _dump(C.encode_cover(r, "state-wise"))) for c, r in zip(chunks, out))
+            return out
+        monkeypatch.setattr(ex, "map", record)
+        section, _ = extend_weights(doc, first, {}, system, bnn, "union", log=lambda *a: None, max_tests=10)
+        return _dump(section), seen
+
+    one = union(executor.current())
+    with executor.using(scheduler=cluster.scheduler_address) as ex:
+        ex.ready.wait()
+        two = union(ex)
+        assert ex.computed["cluster"] > 0, ex.computed
+    assert len(one[1]) == 10 and two == one
+
+
 class KillOnce(WorkerPlugin):
     """The first task to start executing on any worker kills its process (once: a flag file)."""
 

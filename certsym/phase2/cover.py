@@ -45,7 +45,7 @@ class _Grown:
 
 
 def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_000,
-                max_depth: int = 40) -> Cover:
+                max_depth: int = 40, runner=None) -> Cover:
     """Adaptive k-d tree; split the widest side (relative to the root) at its midpoint. Grown
     breadth first here until a level has SPREAD_BOXES boxes to test; from then on in rounds:
     the open (untested) boxes in fixed groups of GROUP_BOXES through the run's executor, each
@@ -53,7 +53,8 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     budget cannot test the open boxes (as breadth first: the cover is incomplete when a
     level's boxes would exceed max_boxes), or a box would exceed max_depth. Each box's subtree
     depends on that box alone, and every round on the boxes and constants alone: the cover is
-    the same for any executor (and, when complete, the same tree as breadth first)."""
+    the same for any executor (and, when complete, the same tree as breadth first). runner:
+    the executor of the groups (default the run's, certsym.executor.current())."""
     rlo = np.array([a for a, _ in root], float)
     rhi = np.array([b for _, b in root], float)
     width0 = np.maximum(rhi - rlo, 1e-300)
@@ -66,7 +67,7 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
         chunks = [(lo[i:i + GROUP_BOXES], hi[i:i + GROUP_BOXES], dep[i:i + GROUP_BOXES], width0,
                    (left * min(GROUP_BOXES, n - i)) // n, max_depth) for i in range(0, n, GROUP_BOXES)]
         progress.detail(f"cover: {tested} boxes tested, {n} open in {len(chunks)} groups of subtrees")
-        parts = executor.current().map(grow_chunk, (tests, bnn, W), chunks)
+        parts = (runner or executor.current()).map(grow_chunk, (tests, bnn, W), chunks)
         tree = _graft(tree, [t for part in parts for t in part.trees])
         leaves += sum(part.leaves for part in parts)
         tested += sum(part.tested for part in parts)

@@ -29,7 +29,8 @@ import numpy as np
 
 from tqdm import tqdm
 
-from certsym import progress
+from certsym import executor, progress
+from certsym.checker.distributed import Executor
 from certsym.phase2.cover import build_cover
 from certsym.phase2.network_bounds import weight_box
 
@@ -51,9 +52,19 @@ def _log_mass_estimate(lo, hi, mu, sd) -> float:
     return total
 
 
-def _verify(tests, bnn, root, lo, hi, max_boxes):
-    cover = build_cover(tests, bnn, weight_box(bnn, lo_vec=lo, hi_vec=hi), root, max_boxes)
+BATCH = 8    # slabs popped and verified together (a fixed count: the same union on any executor)
+
+
+def _verify(tests, bnn, root, lo, hi, max_boxes, runner=None):
+    cover = build_cover(tests, bnn, weight_box(bnn, lo_vec=lo, hi_vec=hi), root, max_boxes, runner=runner)
     return cover if cover.complete else None
+
+
+def verify_chunk(shared: tuple, box: tuple):
+    """The complete cover of one weight box, or None (pure: the same wherever it runs; built
+    in the process that runs the chunk, whose own executor may be a copy of the run's)."""
+    tests, bnn, root, max_boxes = shared
+    return _verify(tests, bnn, root, *box, max_boxes, runner=Executor())
 
 
 def slabs(core_lo, core_hi, out_lo, out_hi, order) -> list[tuple[list, list]]:
@@ -105,33 +116,45 @@ def grow_union(tests, bnn, root, core, sens, log, max_boxes: int, deadline: floa
                leave=False, disable=None)
     while (heap and len(kept) < max_pieces and (max_tests is None or tested < max_tests)
            and (deadline is None or time.time() < deadline)):
-        neg, _, depth, lo, hi = heapq.heappop(heap)
-        if neg == math.inf:
+        batch = []
+        while heap and len(batch) < min(BATCH, max_pieces - len(kept),
+                                         BATCH if max_tests is None else max_tests - tested):
+            entry = heapq.heappop(heap)
+            if entry[0] != math.inf:
+                batch.append(entry)
+        if not batch:
             continue
-        tested += 1
         progress.phase(f"union (branch and bound): {len(kept)} boxes kept of {tested} tested, {leaves} leaves")
-        cover = _verify(tests, bnn, root, lo, hi, max_boxes)
-        if cover is not None and leaves + cover.leaves <= leaf_budget:
-            kept.append((lo, hi, cover))
-            leaves += cover.leaves
-            bar.update(1)
-            continue
-        if cover is not None or depth >= max_depth:
-            continue
-        widths = [float((b - a) / s) * g for a, b, s, g in zip(lo, hi, sd, sens)]
-        j = int(np.argmax(widths))
-        if widths[j] <= 0:
-            continue
-        mid = (lo[j] + hi[j]) / 2
-        for a_, b_ in ((lo[j], mid), (mid, hi[j])):
-            l2, h2 = list(lo), list(hi)
-            l2[j], h2[j] = a_, b_
-            heapq.heappush(heap, (-_log_mass_estimate(l2, h2, mu, sd), tick, depth + 1, l2, h2))
-            tick += 1
+        covers = executor.current().map(verify_chunk, (tests, bnn, root, max_boxes),
+                                        [(lo, hi) for _, _, _, lo, hi in batch])
+        for (_, _, depth, lo, hi), cover in zip(batch, covers):
+            tested += 1
+            if cover is not None and leaves + cover.leaves <= leaf_budget and len(kept) < max_pieces:
+                kept.append((lo, hi, cover))
+                leaves += cover.leaves
+                bar.update(1)
+                continue
+            if cover is not None or depth >= max_depth:
+                continue
+            _split(heap, lo, hi, depth, sd, sens, mu, tick)
+            tick += 2
     bar.close()
     log(f"  branch and bound: {len(kept)} of {tested} weight boxes verified "
         f"({leaves} cover leaves in all)")
     return kept
+
+
+def _split(heap, lo, hi, depth, sd, sens, mu, tick):
+    """Halve a failed slab along the weight of largest sensitivity times width (in sigmas)."""
+    widths = [float((b - a) / s) * g for a, b, s, g in zip(lo, hi, sd, sens)]
+    j = int(np.argmax(widths))
+    if widths[j] <= 0:
+        return
+    mid = (lo[j] + hi[j]) / 2
+    for k, (a_, b_) in enumerate(((lo[j], mid), (mid, hi[j]))):
+        l2, h2 = list(lo), list(hi)
+        l2[j], h2[j] = a_, b_
+        heapq.heappush(heap, (-_log_mass_estimate(l2, h2, mu, sd), tick + k, depth + 1, l2, h2))
 
 
 def _disjoint(lo, hi, boxes) -> bool:

@@ -1,6 +1,6 @@
 """`certsym bench --scaling`: the wall time of `certsym check` of the largest committed
-certificate and of the cover stage of `generate` (the covers of that certificate's weight boxes,
-built again) on 1 and 2 workers (and on a --scheduler cluster when given); leaves per second;
+certificate and of the cover stages of `generate` (the covers of that certificate's weight
+boxes built again, and the weight-space union search around its first box) on 1 and 2 workers (and on a --scheduler cluster when given); leaves per second;
 a table in RESULTS/scaling.md and .json, and in the README between its scaling markers."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from certsym.io.controller import BNN
 from certsym.io.system import load_system
 from certsym.phase2.cover import build_cover, cover_root
 from certsym.phase2.network_bounds import weight_box
-from certsym.phase2.section import leaf_tests_for
+from certsym.phase2.section import extend_weights, leaf_tests_for
 from certsym.tools.bench import update_readme
 
 BEGIN, END = "<!-- scaling table begin -->", "<!-- scaling table end -->"
@@ -63,6 +63,23 @@ def time_covers(cert: dict, toml: Path, workers: int, scheduler: str | None = No
         return started, time.perf_counter() - t1, leaves
 
 
+UNION_TESTS = 24   # weight boxes the timed union search tests (a count: the same work on any executor)
+
+
+def time_union(cert: dict, toml: Path, workers: int, scheduler: str | None = None) -> tuple[float, int]:
+    """(seconds, boxes kept) of the weight-space union search (generate's last stage) around
+    the certificate's first box, UNION_TESTS boxes tested, on a started executor; the boxes
+    kept are the same on any executor (the run's certificate is)."""
+    system = load_system(toml)
+    bnn = BNN.load(system.weights_path, system.n)
+    with executor.using(workers, scheduler) as ex:
+        ex.ready.wait()
+        t0 = time.perf_counter()
+        section, _ = extend_weights(cert, {**cert["weights"], "boxes": cert["weights"]["boxes"][:1]}, {},
+                                    system, bnn, "union", log=lambda *a: None, max_tests=UNION_TESTS)
+        return time.perf_counter() - t0, len(section["boxes"]) - 1
+
+
 def run(layout, scheduler: str | None = None, log=print) -> dict:
     cert_path = largest_certificate(layout.out)
     cert = json.loads(cert_path.read_text())
@@ -74,13 +91,16 @@ def run(layout, scheduler: str | None = None, log=print) -> dict:
         log(f"scaling: {name}, {label}: check, then the cover stage")
         t_check, verdict = time_check(cert_path, workers, sched)
         t_start, t_cover, leaves = time_covers(cert, layout.toml(name), workers, sched)
+        t_union, kept = time_union(cert, layout.toml(name), workers, sched)
         rows.append({"setting": label, "workers": workers, "scheduler": sched, "verdict": verdict,
                      "check_s": round(t_check, 2), "leaves": leaves, "leaves_per_s": round(leaves / t_check),
-                     "cluster_start_s": round(t_start, 2), "cover_s": round(t_cover, 2)})
+                     "cluster_start_s": round(t_start, 2), "cover_s": round(t_cover, 2),
+                     "union_s": round(t_union, 2), "union_kept": kept})
     base = rows[0]
     for r in rows:
         r["check_speedup"] = round(base["check_s"] / r["check_s"], 2)
         r["cover_speedup"] = round(base["cover_s"] / r["cover_s"], 2)
+        r["union_speedup"] = round(base["union_s"] / r["union_s"], 2)
     result = {"certificate": cert_path.name, "system": name, "rows": rows}
     write(result, layout)
     return result
@@ -88,11 +108,13 @@ def run(layout, scheduler: str | None = None, log=print) -> dict:
 
 def table(result: dict) -> str:
     lines = [f"`certsym bench --scaling` on {result['certificate']} ({result['rows'][0]['leaves']} leaves):", "",
-             "| setting | check s | speed-up | leaves/s | cover stage s | speed-up | cluster start s |",
-             "|---|---|---|---|---|---|---|"]
+             "| setting | check s | speed-up | leaves/s | covers rebuilt s | speed-up | "
+             f"union search ({UNION_TESTS} boxes tested) s | speed-up | boxes kept | cluster start s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         lines.append(f"| {r['setting']} | {r['check_s']} | {r['check_speedup']}x | {r['leaves_per_s']:,} | "
-                     f"{r['cover_s']} | {r['cover_speedup']}x | {r['cluster_start_s']} |")
+                     f"{r['cover_s']} | {r['cover_speedup']}x | {r['union_s']} | {r['union_speedup']}x | "
+                     f"{r['union_kept']} | {r['cluster_start_s']} |")
     return "\n".join(lines) + "\n"
 
 
