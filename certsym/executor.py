@@ -1,5 +1,6 @@
-"""The executor of a run (performance only): the generator's covers classify their boxes in
-fixed chunks through it, and its final check uses it for the leaves. `using(workers,
+"""The executor of a run (performance only): the generator's covers grow their subtrees in
+fixed groups through it, the union search verifies its slabs through it, and the final check
+uses it for the leaves. `using(workers,
 scheduler)` sets it for a block (a local dask cluster of `workers` processes,
 or a scheduler's cluster: certsym/checker/distributed.py); outside, `current()` is the serial
 executor (this process alone, dask not imported). Results never depend on it."""
@@ -16,6 +17,12 @@ _current = [Executor()]
 
 def current() -> Executor:
     return _current[-1]
+
+
+def serial() -> Executor:
+    """This process alone (for work that runs inside a chunk: there, current() may be a forked
+    copy of the run's cluster executor, or the cluster's own worker thread)."""
+    return _current[0]
 
 
 @contextlib.contextmanager

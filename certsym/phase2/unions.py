@@ -30,7 +30,6 @@ import numpy as np
 from tqdm import tqdm
 
 from certsym import executor, progress
-from certsym.checker.distributed import Executor
 from certsym.phase2.cover import build_cover
 from certsym.phase2.network_bounds import weight_box
 
@@ -64,7 +63,7 @@ def verify_chunk(shared: tuple, box: tuple):
     """The complete cover of one weight box, or None (pure: the same wherever it runs; built
     in the process that runs the chunk, whose own executor may be a copy of the run's)."""
     tests, bnn, root, max_boxes = shared
-    return _verify(tests, bnn, root, *box, max_boxes, runner=Executor())
+    return _verify(tests, bnn, root, *box, max_boxes, runner=executor.serial())
 
 
 def slabs(core_lo, core_hi, out_lo, out_hi, order) -> list[tuple[list, list]]:

@@ -1,7 +1,8 @@
 """`certsym bench --scaling`: the wall time of `certsym check` of the largest committed
 certificate and of the cover stages of `generate` (the covers of that certificate's weight
-boxes built again, and the weight-space union search around its first box) on 1 and 2 workers (and on a --scheduler cluster when given); leaves per second;
-a table in RESULTS/scaling.md and .json, and in the README between its scaling markers."""
+boxes built again, and the weight-space union search around its first box) on 1 and 2
+workers (and on a --scheduler cluster when given); leaves per second; a table in
+RESULTS/scaling.md and .json, and in the README between its scaling markers."""
 
 from __future__ import annotations
 
