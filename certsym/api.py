@@ -120,7 +120,7 @@ def _diagnosis(system: System, bnn: BNN, seed: int) -> str | None:
             f"{np.round(hit[1], 4).tolist()} (simulation): no certificate can exist for this network")
 
 
-def generate(system_path, output=None, log=G.log_stderr, workers: int = 1, scheduler: str | None = None,
+def generate(system_path, output=None, log=G.log_stderr, workers: int | None = 1, scheduler: str | None = None,
              **options) -> GenerateResult:
     """Both phases by options['route'] (best, network, sos) and the weight set; checked, and
     written to `output` when given."""
@@ -138,7 +138,7 @@ def generate(system_path, output=None, log=G.log_stderr, workers: int = 1, sched
         return _result(cert, G.finish(cert, system, out), t0, out)
 
 
-def barrier(system_path, output=None, log=G.log_stderr, workers: int = 1, scheduler: str | None = None,
+def barrier(system_path, output=None, log=G.log_stderr, workers: int | None = 1, scheduler: str | None = None,
              **options) -> GenerateResult:
     """Phase 1 alone (the paper's route); checked, and written to `output` when given."""
     t0 = time.time()
@@ -170,7 +170,7 @@ def system_of(cert: dict, given=None, cert_path=None):
     return path
 
 
-def weights(cert_path, system=None, output=None, log=G.log_stderr, workers: int = 1, scheduler: str | None = None,
+def weights(cert_path, system=None, output=None, log=G.log_stderr, workers: int | None = 1, scheduler: str | None = None,
             **options) -> GenerateResult:
     """Phase 2 on a phase-1 certificate file; checked, and written to `output` when given."""
     t0 = time.time()
@@ -187,7 +187,7 @@ def weights(cert_path, system=None, output=None, log=G.log_stderr, workers: int 
         return _result(cert, G.finish(cert, sysobj, out), t0, out)
 
 
-def check(cert_or_path, system=None, workers: int = 1, scheduler: str | None = None) -> CheckResult:
+def check(cert_or_path, system=None, workers: int | None = 1, scheduler: str | None = None) -> CheckResult:
     """The independent checker on a certificate (dict) or file, optionally against its system
     file (sha256, raw strings, weights); the cover leaves on workers processes or a scheduler's
     dask cluster (the verdict is the same)."""

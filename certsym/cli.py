@@ -98,9 +98,10 @@ def cmd_generate(args) -> int:
 
 
 def _cluster_options(p) -> None:
-    p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="a local dask cluster of N single-threaded worker processes for the covers (default 1: "
-                        "this process alone, dask not imported); the result is the same")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="a local dask cluster of N single-threaded worker processes for the covers (default: "
+                        "the machine's cores, started only for work of several chunks; 1: this process alone, "
+                        "dask not imported); the result is the same")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="also use the dask cluster of this scheduler (tcp://HOST:PORT; start `dask scheduler` "
                         "and `dask worker ADDRESS` on the machines)")
@@ -109,7 +110,8 @@ def _cluster_options(p) -> None:
 def cmd_check(args) -> int:
     """Certificates and refutation files alike (the checker dispatches on "format")."""
     argv = [args.file] + (["--system", args.system] if args.system else []) + (["--json"] if args.json else [])
-    argv += ["--workers", str(args.workers)] + (["--scheduler", args.scheduler] if args.scheduler else [])
+    argv += (["--workers", str(args.workers)] if args.workers is not None else []) + (
+        ["--scheduler", args.scheduler] if args.scheduler else [])
     return checker.main(argv)
 
 

@@ -26,11 +26,13 @@ def serial() -> Executor:
 
 
 @contextlib.contextmanager
-def using(workers: int = 1, scheduler: str | None = None):
-    """The executor for the block (started in the background, closed at the end)."""
-    if type(workers) is not int or workers < 1:
-        raise CertsymError(f"workers must be an integer >= 1, got {workers!r}")
-    ex = Executor(workers, scheduler)
+def using(workers: int | None = 1, scheduler: str | None = None):
+    """The executor for the block (started in the background, closed at the end). workers=None:
+    the machine's cores, the local cluster started only by work of several chunks
+    (Executor.auto; with a scheduler, that scheduler's cluster alone)."""
+    if workers is not None and (type(workers) is not int or workers < 1):
+        raise CertsymError(f"workers must be an integer >= 1 or None (the machine's cores), got {workers!r}")
+    ex = (Executor.auto() if scheduler is None else Executor(1, scheduler)) if workers is None else Executor(workers, scheduler)
     _current.append(ex)
     try:
         yield ex

@@ -168,3 +168,43 @@ def test_bad_worker_counts_are_refused():
         with executor.using(0):
             pass
     assert cli.main(["check", str(CERT), "--workers", "0"]) == 2
+
+
+def _square(shared, chunk):
+    return shared * chunk * chunk
+
+
+def test_the_default_executor_starts_its_cluster_only_for_several_chunks(monkeypatch):
+    """Executor.auto() (the command line's default, the machine's cores): maps of fewer than
+    MIN_CHUNKS chunks run here without a cluster; a larger one starts it, and the answers are
+    those of one process either way."""
+    from certsym.checker import distributed as D
+    monkeypatch.setattr(D, "machine_cores", lambda: 2)
+    ex = Executor.auto()
+    try:
+        assert ex.parallel and ex.lazy and not ex.starting
+        small = list(range(D.MIN_CHUNKS - 1))
+        assert ex.map(_square, 3, small) == [3 * c * c for c in small]
+        assert not ex.starting and ex.client is None and ex.computed == {"here": 0, "cluster": 0}
+        big = list(range(3 * D.MIN_CHUNKS))
+        assert ex.map(_square, 3, big) == [3 * c * c for c in big]
+        assert ex.starting and ex.ready.is_set()
+        assert ex.computed["here"] + ex.computed["cluster"] == len(big)
+    finally:
+        ex.close()
+    assert D.machine_cores() >= 1
+
+
+def test_the_command_line_default_is_the_machine_s_cores(monkeypatch):
+    """Without --workers, `check` runs on Executor.auto() (the machine's cores, started only for
+    several chunks); `generate` and `weights` pass workers=None (executor.using: the same)."""
+    p = cli.build_parser()
+    for argv in (["check", str(CERT)], ["generate", str(SYSTEM)], ["weights", str(CERT)]):
+        assert p.parse_args(argv).workers is None
+    assert p.parse_args(["check", str(CERT), "--workers", "1"]).workers == 1
+    made = []
+    monkeypatch.setattr(Executor, "auto", classmethod(lambda cls: made.append(1) or cls(1)))
+    assert cli.main(["check", str(CERT)]) == 0
+    assert made == [1]
+    with executor.using(None) as ex:
+        assert made == [1, 1] and ex.workers == 1

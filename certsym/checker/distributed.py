@@ -9,27 +9,51 @@ started in the background; map waits up to START_WAIT for it (computing here mea
 starves its start of the GIL), computes chunks from the end of the list only while there is
 no cluster, and otherwise only hands out chunks. A chunk whose worker dies is re-run by dask (or here,
 when dask gives up or the cluster is gone), so the list is the same. The chunks are fixed by the caller, independent of the workers; fn must be pure. The
-checker verifies that every chunk answered for all of its items (cover.py)."""
+checker verifies that every chunk answered for all of its items (cover.py).
+
+Executor.auto() (the command line's default: as many workers as this process may use cores)
+starts its local cluster only at the first map of at least MIN_CHUNKS chunks; smaller maps run
+here, so a small job never imports dask."""
 
 import multiprocessing
+import os
 import threading
 
 START_WAIT = 60.0  # seconds map waits for the cluster to start before computing here
+MIN_CHUNKS = 4     # Executor.auto(): maps of fewer chunks run in this process
+
+
+def machine_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS reports it)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
 
 
 class Executor:
-    def __init__(self, workers: int = 1, scheduler: str | None = None):
+    def __init__(self, workers: int = 1, scheduler: str | None = None, lazy: bool = False):
         if workers < 1:
             raise ValueError(f"workers must be at least 1, got {workers}")
-        self.workers, self.scheduler = workers, scheduler
+        self.workers, self.scheduler, self.lazy = workers, scheduler, lazy
         self.client = self.cluster = self.error = None
         self.capacity, self.scattered = 2, (None, None)   # scattered: (the shared object, its future)
         self.computed = {"here": 0, "cluster": 0}           # chunks computed by this process, by the cluster
-        self.ready = threading.Event()
-        if self.parallel:
-            threading.Thread(target=self._start, daemon=True).start()
-        else:
+        self.ready, self.starting = threading.Event(), False
+        if not self.parallel:
             self.ready.set()
+        elif not lazy:
+            self._begin()
+
+    @classmethod
+    def auto(cls) -> "Executor":
+        """machine_cores() workers, the cluster started by the first map of MIN_CHUNKS chunks."""
+        return cls(machine_cores(), None, lazy=True)
+
+    def _begin(self) -> None:
+        if not self.starting:
+            self.starting = True
+            threading.Thread(target=self._start, daemon=True).start()
 
     @property
     def parallel(self) -> bool:
@@ -57,7 +81,7 @@ class Executor:
     def map(self, fn, shared, chunks: list, progress=None) -> list:
         """[fn(shared, c) for c in chunks]; progress(chunks done, chunks) after each chunk."""
         n, results = len(chunks), {}
-        if not self.parallel or n == 0:
+        if not self.parallel or n == 0 or (self.lazy and not self.starting and n < MIN_CHUNKS):
             for i, c in enumerate(chunks):
                 results[i] = fn(shared, c)
                 if progress is not None:
@@ -65,6 +89,7 @@ class Executor:
             return [results[i] for i in range(n)]
         # the cluster's start (a background thread) needs the GIL: computing chunks here
         # meanwhile starved it (a local cluster was ready after 33 s instead of 0.1 s), so wait
+        self._begin()
         self.ready.wait(START_WAIT)
         run = _Run(self, fn, shared, chunks)
         while len(run.results) < n:
@@ -95,7 +120,7 @@ class Executor:
         return fn(shared, chunk)
 
     def close(self) -> None:
-        if not self.parallel:
+        if not self.parallel or not self.starting:
             return
         self.ready.wait()
         self.scattered = (None, None)
@@ -125,6 +150,8 @@ class _Run:
         try:
             if not _same(ex.scattered[0], self.shared):
                 ex.scattered = self.shared, ex.client.scatter(self.shared, broadcast=True, hash=False)
+            # the chunks go to every worker once (not through the scheduler with each task)
+            self.sent = ex.client.scatter(_Sealed(self.chunks), broadcast=True, hash=False)
             self.submit()
         except Exception:  # the cluster is gone: this process computes the rest
             ex.client = None
@@ -132,7 +159,7 @@ class _Run:
     def submit(self) -> None:
         with self.lock:
             while len(self.running) < self.ex.capacity and self.front <= self.back:
-                f = self.ex.client.submit(self.fn, self.ex.scattered[1], self.chunks[self.front], pure=False)
+                f = self.ex.client.submit(_call, self.fn, self.ex.scattered[1], self.sent, self.front, pure=False)
                 self.running[f] = self.front
                 self.front += 1
                 f.add_done_callback(self.done)
@@ -155,6 +182,23 @@ class _Run:
         except Exception:
             self.ex.client = None
         self.wake.set()
+
+
+class _Sealed:
+    """The chunks as one object for dask: dask walks every list and tuple of a task's
+    arguments looking for futures (chesi_4d's check: 10 s of this process's time on 46,757
+    leaves), and the scheduler unpickled every task's chunk on its way to a worker."""
+    __slots__ = ("value",)
+
+    def __init__(self, value):
+        self.value = value
+
+    def __reduce__(self):
+        return _Sealed, (self.value,)
+
+
+def _call(fn, shared, sealed: _Sealed, i: int):
+    return fn(shared, sealed.value[i])
 
 
 def _same(a, b) -> bool:

@@ -161,16 +161,20 @@ def main(argv=None) -> int:
     ap.add_argument("--system", metavar="TOML", help="the system file the file must be about "
                     "(without it, the system is taken from the file itself and not verified)")
     ap.add_argument("--json", action="store_true", help="print the verdict as JSON (on stdout)")
-    ap.add_argument("--workers", type=int, default=1, metavar="N",
+    ap.add_argument("--workers", type=int, default=None, metavar="N",
                     help="check the cover leaves on a local dask cluster of N single-threaded worker processes "
-                         "(default 1: this process alone, dask not imported)")
+                         "(default: the machine's cores, the cluster started only for a cover of several "
+                         "chunks; 1: this process alone, dask not imported)")
     ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="check the cover leaves on the dask cluster of this scheduler (tcp://HOST:PORT)")
     args = ap.parse_args(argv)
-    if args.workers < 1:
+    if args.workers is not None and args.workers < 1:
         print(f"certsym check: error: --workers must be at least 1, got {args.workers}", file=sys.stderr)
         return 2
-    executor = Executor(args.workers, args.scheduler)  # started now, in the background
+    if args.workers is None:   # the machine's cores, started at the first map of several chunks
+        executor = Executor.auto() if args.scheduler is None else Executor(1, args.scheduler)
+    else:
+        executor = Executor(args.workers, args.scheduler)  # started now, in the background
     try:
         return _main(args, executor)
     finally:
