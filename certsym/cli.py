@@ -259,7 +259,7 @@ def cmd_bench(args) -> int:
     if args.phase1:
         return bench.phase1(args.names, layout, log=_log)
     if args.scaling:
-        print(scaling.table(scaling.run(layout, args.scheduler, log=_log)), end="")
+        print(scaling.table(scaling.run(layout, args.scheduler, log=_log, repeat=args.rounds)), end="")
         return 0
     return bench.main(args.names, layout, ["--time-limit", repr(args.time_limit)], log=_log, jobs=args.jobs)
 
@@ -377,6 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "2 workers (and on --scheduler); RESULTS/scaling.md and the README's scaling table")
     bn.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="with --scaling: also time on the dask cluster of this scheduler")
+    bn.add_argument("--rounds", type=int, default=3, metavar="N",
+                    help="with --scaling: rounds of every setting, interleaved; medians (default 3)")
     bn.add_argument("--intervals", action="store_true",
                     help="only measure interval box checks per second (numpy vs mpmath)")
     bn.set_defaults(func=cmd_bench)

@@ -7,6 +7,7 @@ RESULTS/scaling.md and .json, and in the README between its scaling markers."""
 from __future__ import annotations
 
 import json
+import statistics
 import subprocess
 import sys
 import time
@@ -64,7 +65,8 @@ def time_covers(cert: dict, toml: Path, workers: int, scheduler: str | None = No
         return started, time.perf_counter() - t1, leaves
 
 
-UNION_TESTS = 24   # weight boxes the timed union search tests (a count: the same work on any executor)
+UNION_TESTS = 8    # weight boxes the timed union search tests, one batch of grow_union (a count: the same work
+                   # on any executor; each is a cover as large as the certificate's, 62,200 leaves on the bicycle)
 
 
 def time_union(cert: dict, toml: Path, workers: int, scheduler: str | None = None) -> tuple[float, int]:
@@ -81,34 +83,54 @@ def time_union(cert: dict, toml: Path, workers: int, scheduler: str | None = Non
         return time.perf_counter() - t0, len(section["boxes"]) - 1
 
 
-def run(layout, scheduler: str | None = None, log=print) -> dict:
+REPEAT = 3   # rounds; the settings alternate within a round and each figure is the median
+
+
+def run(layout, scheduler: str | None = None, log=print, repeat: int = REPEAT) -> dict:
+    """Each setting timed `repeat` times, the settings interleaved round by round (this
+    machine's cores are shared: the same check ran 12-22 s within minutes), medians kept."""
     cert_path = largest_certificate(layout.out)
     cert = json.loads(cert_path.read_text())
     name = cert["barrier"]["system"]["name"]
     settings = [(1, None), (2, None)] + ([(1, scheduler)] if scheduler else [])
+    runs = {k: [] for k in range(len(settings))}
+    for round_ in range(repeat):
+        for k, (workers, sched) in enumerate(settings):
+            label = _label(workers, sched)
+            log(f"scaling: {name}, {label}, round {round_ + 1} of {repeat}: check, then the cover stage")
+            t_check, verdict = time_check(cert_path, workers, sched)
+            t_start, t_cover, leaves = time_covers(cert, layout.toml(name), workers, sched)
+            t_union, kept = time_union(cert, layout.toml(name), workers, sched)
+            runs[k].append((t_check, verdict, t_start, t_cover, leaves, t_union, kept))
     rows = []
-    for workers, sched in settings:
-        label = f"{workers} worker{'s' if workers > 1 else ''}" if sched is None else f"cluster {sched} (+ this process)"
-        log(f"scaling: {name}, {label}: check, then the cover stage")
-        t_check, verdict = time_check(cert_path, workers, sched)
-        t_start, t_cover, leaves = time_covers(cert, layout.toml(name), workers, sched)
-        t_union, kept = time_union(cert, layout.toml(name), workers, sched)
-        rows.append({"setting": label, "workers": workers, "scheduler": sched, "verdict": verdict,
-                     "check_s": round(t_check, 2), "leaves": leaves, "leaves_per_s": round(leaves / t_check),
-                     "cluster_start_s": round(t_start, 2), "cover_s": round(t_cover, 2),
-                     "union_s": round(t_union, 2), "union_kept": kept})
+    for k, (workers, sched) in enumerate(settings):
+        got = runs[k]
+        med = lambda i: statistics.median(g[i] for g in got)  # noqa: E731
+        check_s = med(0)
+        rows.append({"setting": _label(workers, sched), "workers": workers, "scheduler": sched,
+                     "verdict": got[0][1], "rounds": len(got), "check_s": round(check_s, 2),
+                     "check_s_runs": [round(g[0], 2) for g in got], "leaves": got[0][4],
+                     "leaves_per_s": round(got[0][4] / check_s), "cluster_start_s": round(med(2), 2),
+                     "cover_s": round(med(3), 2), "cover_s_runs": [round(g[3], 2) for g in got],
+                     "union_s": round(med(5), 2), "union_s_runs": [round(g[5], 2) for g in got],
+                     "union_kept": got[0][6]})
     base = rows[0]
     for r in rows:
         r["check_speedup"] = round(base["check_s"] / r["check_s"], 2)
         r["cover_speedup"] = round(base["cover_s"] / r["cover_s"], 2)
         r["union_speedup"] = round(base["union_s"] / r["union_s"], 2)
-    result = {"certificate": cert_path.name, "system": name, "rows": rows}
+    result = {"certificate": cert_path.name, "system": name, "rounds": repeat, "rows": rows}
     write(result, layout)
     return result
 
 
+def _label(workers: int, sched: str | None) -> str:
+    return f"{workers} worker{'s' if workers > 1 else ''}" if sched is None else f"cluster {sched} (+ this process)"
+
+
 def table(result: dict) -> str:
-    lines = [f"`certsym bench --scaling` on {result['certificate']} ({result['rows'][0]['leaves']} leaves):", "",
+    lines = [f"`certsym bench --scaling` on {result['certificate']} ({result['rows'][0]['leaves']} leaves; medians of "
+             f"{result.get('rounds', 1)} interleaved rounds, every run in scaling.json):", "",
              "| setting | check s | speed-up | leaves/s | covers rebuilt s | speed-up | "
              f"union search ({UNION_TESTS} boxes tested) s | speed-up | boxes kept | cluster start s |",
              "|---|---|---|---|---|---|---|---|---|---|"]
