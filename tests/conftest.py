@@ -57,6 +57,17 @@ def lds_phase1():
     return system, bnn, cert, path
 
 
+@pytest.fixture(scope="session")
+def lds_full(lds_phase1):
+    """lds_phase1 with phase 2 (certify_weights, default options), computed once per session:
+    (system, bnn, cert, stats). Tests that change it take a deep copy."""
+    from certsym.phase2.section import certify_weights
+    system, bnn, cert, _ = lds_phase1
+    cert = copy.deepcopy(cert)
+    cert["weights"], stats = certify_weights(cert, system, bnn, log=lambda *a: None)
+    return system, bnn, cert, stats
+
+
 @pytest.fixture
 def phase1_copy(lds_phase1):
     """(system, bnn, a deep copy of the phase-1 certificate)."""

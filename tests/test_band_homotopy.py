@@ -29,7 +29,7 @@ quiet = lambda *a, **k: None  # noqa: E731
 def lds_band():
     s = load_system(BENCH / "unstable_lds.toml")
     bnn = BNN.load(s.weights_path, s.n)
-    cert = NR.certify(s, bnn, deg_B=4, degrees=[4], log=quiet, r_max=2.0)
+    cert = NR.certify(s, bnn, deg_B=4, degrees=[4], log=quiet, r_max=2.0, shape=False)  # S itself: mass 0.453
     return s, bnn, cert
 
 

@@ -527,17 +527,27 @@ def test_benchmark_system_tables_parse_with_the_checker():
 REPO_CERTS = sorted((ROOT / "certificates").glob("*.json"))
 
 
+@pytest.fixture(scope="module")
+def machine_executor():
+    """The command line's default executor (the machine's cores; a local cluster for covers of
+    4 chunks or more): the committed certificates are checked as `certsym check` does."""
+    from certsym.checker.distributed import Executor
+    ex = Executor.auto()
+    yield ex
+    ex.close()
+
+
 @pytest.mark.parametrize("path", REPO_CERTS, ids=[p.stem for p in REPO_CERTS])
-def test_repository_certificates(path):
+def test_repository_certificates(path, machine_executor):
     """The generator's certificates check against their system files (benchmarks or variants);
     a nudged B does not."""
     cert = json.loads(path.read_text())
     toml = next(p for p in (ROOT / "examples" / d / f"{path.stem}.toml" for d in ("benchmarks", "variants"))
                 if p.exists())
-    accepts(cert, system_path=str(toml))
+    accepts(cert, system_path=str(toml), executor=machine_executor)
     term = cert["barrier"]["B"][-1]
     term[1] = str(Fraction(term[1]) + Fraction(1, 10**12))
-    rejects(cert, "identity fails")
+    rejects(cert, "identity fails", executor=machine_executor)
 
 
 # ----------------------------------------------------------------------------- CLI and isolation

@@ -12,17 +12,14 @@ import pytest
 
 from certsym.tools.latex import latex_appendix, tex_rational
 from certsym.tools.plot import plot_certificate
-from certsym.phase2.section import certify_weights
 
 BENCH = Path(__file__).resolve().parents[1] / "examples" / "benchmarks"
 
 
-@pytest.fixture(scope="module")
-def cert_and_system(lds_phase1):
-    s, bnn, cert, _ = lds_phase1
-    cert = copy.deepcopy(cert)
-    cert["weights"], _ = certify_weights(cert, s, bnn, log=lambda *a: None)
-    return cert, s, bnn
+@pytest.fixture
+def cert_and_system(lds_full):
+    s, bnn, cert, _ = lds_full
+    return copy.deepcopy(cert), s, bnn
 
 
 def _frac(tex: str) -> Fraction:

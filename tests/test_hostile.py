@@ -5,13 +5,11 @@ space + 500 MB (a MemoryError would surface as the wrong reason), RLIMIT_CPU at 
 than the child has used, and a 5 s SIGALRM. A case passes when the child ends normally with the
 expected exit code and reason; the figures (seconds, MB) are kept in HOSTILE_FIGURES."""
 
-import copy
 import hashlib
 import io
 import json
 import os
 import shutil
-import struct
 import subprocess
 import sys
 import zipfile

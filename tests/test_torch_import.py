@@ -2,7 +2,6 @@
 binary value (compared as bits), and the NPZ network's forward pass equal to torch's mean
 network."""
 
-import json
 import os
 import stat
 import subprocess

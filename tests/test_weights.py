@@ -1,7 +1,6 @@
 """Phase 2: the outward-rounded numpy kernel against 300-bit mpmath, the Gaussian mass bound,
 and closed-loop simulations with time-varying weights inside (and far outside) W."""
 
-import copy
 from fractions import Fraction
 from pathlib import Path
 
@@ -25,7 +24,7 @@ from certsym.poly import polynomial as P
 from certsym.checker import arithmetic, check_certificate, network
 from certsym.checker import cover as checker_cover
 from certsym.phase2 import intervals, leaf_tests, mass, network_bounds
-from certsym.phase2.section import certify_weights, network_json
+from certsym.phase2.section import network_json
 from certsym.io.controller import BNN
 from certsym.io.system import sample_region
 from certsym.tools.simulate import region_membership, simulate
@@ -116,15 +115,6 @@ def test_mass_lower_bound_is_below_and_close_to_the_truth():
     mu, sd = [Fraction(0)] * 3, [Fraction(1)] * 3
     box = mass.box_mass_lower([Fraction(-2)] * 3, [Fraction(2)] * 3, mu, sd)
     assert abs(float(box) - mass.radius_mass_lower(Fraction(2), 3)) < 1e-12
-
-
-@pytest.fixture(scope="module")
-def lds_full(lds_phase1):
-    s, bnn, cert, _ = lds_phase1
-    cert = copy.deepcopy(cert)
-    section, stats = certify_weights(cert, s, bnn, log=lambda *a: None)
-    cert["weights"] = section
-    return s, bnn, cert, stats
 
 
 def _simulate_weights(s, bnn, lo_vec, hi_vec, rng, starts, switch=0.5, t_final=12.0):

@@ -354,7 +354,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
             log=print, max_boxes: int = 200_000, time_budget: float | None = None,
             improve_budget: float | None = None, phase2_time: float | None = None,
             keep_uniform: bool = False, degrees=None, end: float | None = None,
-            r_max: float = 8.0):
+            r_max: float = 8.0, shape: bool = True):
     """The whole network route: a sampled LP for the mean network (search at r = 0), the
     radius homotopy by band LPs judged by the rigorous cover (band_lp) at each degree of
     `degrees` in turn, each continuing from the last verified B (default [deg_B, deg_B + 2]
@@ -364,7 +364,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     phase 2 from that radius up. Time limits in seconds: time_budget (the
     search), improve_budget (the homotopy, all degrees), phase2_time; end: a time.time()
     value that no stage starts after (each stage's budget is cut to it); r_max: the largest
-    radius the homotopy tries.
+    radius the homotopy tries; shape: phase 2 also tries a shaped first box (certify_weights).
 
     Returns the certificate dict (barrier with level_set "cover", and weights)."""
     t0 = time.time()
@@ -419,7 +419,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
                 section, stats = certify_weights(cert, system, bnn, "state-wise", log=log,
                                                  time_budget=None if left is None else max(left - time.time(), 1.0),
                                                  max_boxes=max_boxes, keep_uniform=keep_uniform,
-                                                 r_lo=Fraction(r))
+                                                 r_lo=Fraction(r), shape=shape)
             except NotCertified as exc:
                 log(f"  band step r = {r:.4g}: phase 2 failed ({exc})")
                 failures.append(f"r = {r:.4g}: {exc}")
