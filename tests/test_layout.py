@@ -194,10 +194,13 @@ print("isolated ACCEPT")
 def test_the_checker_runs_without_the_generators_libraries():
     """torch, cvxpy, scipy, clarabel, matplotlib (and tqdm, dask, distributed) blocked: the checker still imports
     and accepts a committed certificate (certsym/__init__ loads the API only on use)."""
-    r = subprocess.run([sys.executable, "-c", BLOCKER, str(ROOT / "certificates" / "pendulum_all.json"),
-                        str(ROOT / "examples" / "benchmarks" / "pendulum_all.toml")],
+    # dubins_car: 5 chunks of leaves, so main's default (the machine's cores) would start a
+    # cluster where distributed is installed; here it checks them in this process, silently
+    r = subprocess.run([sys.executable, "-c", BLOCKER, str(ROOT / "certificates" / "dubins_car.json"),
+                        str(ROOT / "examples" / "benchmarks" / "dubins_car.toml")],
                        capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 0 and "isolated ACCEPT" in r.stdout, r.stdout + r.stderr
+    assert "no dask cluster" not in r.stderr, r.stderr
 
 
 SCHEMA = json.loads((PKG / "schema" / "certificate.schema.json").read_text())

@@ -15,6 +15,7 @@ Executor.auto() (the command line's default: as many workers as this process may
 starts its local cluster only at the first map of at least MIN_CHUNKS chunks; smaller maps run
 here, so a small job never imports dask."""
 
+import importlib.util
 import multiprocessing
 import os
 import threading
@@ -47,7 +48,14 @@ class Executor:
 
     @classmethod
     def auto(cls) -> "Executor":
-        """machine_cores() workers, the cluster started by the first map of MIN_CHUNKS chunks."""
+        """machine_cores() workers, the cluster started by the first map of MIN_CHUNKS chunks;
+        this process alone where distributed is not installed (the checker's own install)."""
+        try:
+            found = importlib.util.find_spec("distributed") is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            return cls(1)
         return cls(machine_cores(), None, lazy=True)
 
     def _begin(self) -> None:
