@@ -66,6 +66,16 @@ def _seconds(text: str) -> float:
     return v
 
 
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {text!r}")
+    return v
+
+
 def _output(args, system_path) -> Path:
     return Path(args.output) if args.output else default_output(api.load_system(system_path).system.name)
 
@@ -367,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--readme", default=None, metavar="FILE",
                     help="README whose bench table is replaced (default: ./README.md if it has the table's markers)")
     bn.add_argument("--no-readme", action="store_true", help="do not update any README")
-    bn.add_argument("--jobs", type=int, default=1, help="benchmarks run at the same time (default 1)")
+    bn.add_argument("--jobs", type=_count, default=1, help="benchmarks run at the same time (default 1)")
     bn.add_argument("--time-limit", type=_seconds, default=300.0, metavar="SECONDS",
                     help="each benchmark's `generate --time-limit` (default 300: five minutes end to end)")
     bn.add_argument("--phase1", action="store_true",
@@ -377,7 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "2 workers (and on --scheduler); RESULTS/scaling.md and the README's scaling table")
     bn.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="with --scaling: also time on the dask cluster of this scheduler")
-    bn.add_argument("--rounds", type=int, default=3, metavar="N",
+    bn.add_argument("--rounds", type=_count, default=3, metavar="N",
                     help="with --scaling: rounds of every setting, interleaved; medians (default 3)")
     bn.add_argument("--intervals", action="store_true",
                     help="only measure interval box checks per second (numpy vs mpmath)")

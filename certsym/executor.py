@@ -32,7 +32,7 @@ def using(workers: int | None = 1, scheduler: str | None = None):
     (Executor.auto; with a scheduler, that scheduler's cluster alone)."""
     if workers is not None and (type(workers) is not int or workers < 1):
         raise CertsymError(f"workers must be an integer >= 1 or None (the machine's cores), got {workers!r}")
-    ex = (Executor.auto() if scheduler is None else Executor(1, scheduler)) if workers is None else Executor(workers, scheduler)
+    ex = Executor.of(workers, scheduler)
     _current.append(ex)
     try:
         yield ex

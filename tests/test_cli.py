@@ -148,3 +148,12 @@ def test_bench_phase1_of_one_system_keeps_the_other_rows(tmp_path):
     assert r.returncode == 0, r.stderr
     rows = {row["name"]: row for row in json.loads((out / "phase1.json").read_text())}
     assert rows["other"] == kept and rows["tiny"]["status"] == "ACCEPT"
+
+
+@pytest.mark.parametrize("argv", [["bench", "--scaling", "--rounds", "0"], ["bench", "--jobs", "0"],
+                                  ["bench", "--scaling", "--rounds", "two"]])
+def test_bench_counts_below_one_are_refused_before_any_work(argv):
+    """--rounds 0 used to end in a traceback (the median of no runs), after the work began."""
+    r = cli(*argv)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-1000:]
+    assert "expected" in r.stderr.strip().splitlines()[-1]

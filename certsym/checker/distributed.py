@@ -7,7 +7,8 @@ comprehension in this process (dask is not imported); otherwise a local cluster 
 single-threaded worker processes (LocalCluster, forked), or the cluster of a scheduler address,
 started in the background; map waits up to START_WAIT for it (computing here meanwhile
 starves its start of the GIL), computes chunks from the end of the list only while there is
-no cluster, and otherwise only hands out chunks. A chunk whose worker dies is re-run by dask (or here,
+no cluster, and otherwise only hands out chunks (the map's chunks are broadcast to every worker
+once; each task names its chunk by index). A chunk whose worker dies is re-run by dask (or here,
 when dask gives up or the cluster is gone), so the list is the same. The chunks are fixed by the caller, independent of the workers; fn must be pure. The
 checker verifies that every chunk answered for all of its items (cover.py).
 
@@ -45,6 +46,14 @@ class Executor:
             self.ready.set()
         elif not lazy:
             self._begin()
+
+    @classmethod
+    def of(cls, workers: int | None, scheduler: str | None = None) -> "Executor":
+        """The executor of the options: workers=None is the command line's default, auto()
+        (with a scheduler: that scheduler's cluster alone)."""
+        if workers is not None:
+            return cls(workers, scheduler)
+        return cls.auto() if scheduler is None else cls(1, scheduler)
 
     @classmethod
     def auto(cls) -> "Executor":
@@ -149,6 +158,7 @@ class _Run:
         self.ex, self.fn, self.shared, self.chunks = ex, fn, shared, chunks
         self.front, self.back, self.results, self.running, self.failed = 0, len(chunks) - 1, {}, {}, []
         self.lock, self.wake, self.started = threading.Lock(), threading.Event(), False
+        self.sent = None   # the chunks on the workers (one broadcast _Sealed), once the cluster runs
 
     def start_cluster(self) -> None:
         ex = self.ex
@@ -196,13 +206,9 @@ class _Sealed:
     """The chunks as one object for dask: dask walks every list and tuple of a task's
     arguments looking for futures (chesi_4d's check: 10 s of this process's time on 46,757
     leaves), and the scheduler unpickled every task's chunk on its way to a worker."""
-    __slots__ = ("value",)
 
     def __init__(self, value):
         self.value = value
-
-    def __reduce__(self):
-        return _Sealed, (self.value,)
 
 
 def _call(fn, shared, sealed: _Sealed, i: int):

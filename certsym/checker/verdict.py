@@ -171,10 +171,7 @@ def main(argv=None) -> int:
     if args.workers is not None and args.workers < 1:
         print(f"certsym check: error: --workers must be at least 1, got {args.workers}", file=sys.stderr)
         return 2
-    if args.workers is None:   # the machine's cores, started at the first map of several chunks
-        executor = Executor.auto() if args.scheduler is None else Executor(1, args.scheduler)
-    else:
-        executor = Executor(args.workers, args.scheduler)  # started now, in the background
+    executor = Executor.of(args.workers, args.scheduler)  # an explicit cluster starts now, in the background
     try:
         return _main(args, executor)
     finally:
