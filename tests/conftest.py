@@ -1,5 +1,7 @@
 import copy
+import faulthandler
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -24,6 +26,18 @@ def json_paths(obj, pre=(), nodes_cap=None):
             if nodes_cap is not None and pre[-1:] == ("nodes",) and k > nodes_cap:
                 break
             yield from json_paths(v, pre + (k,), nodes_cap)
+
+
+HANG_SECONDS = 900   # no test takes a tenth of this; one that does is stuck
+
+
+@pytest.fixture(autouse=True)
+def _a_stuck_test_ends_the_run():
+    """A test still running after HANG_SECONDS prints every thread's stack and ends the run
+    (exit 1): a deadlock shows where it is instead of running out the CI's clock."""
+    faulthandler.dump_traceback_later(HANG_SECONDS, exit=True, file=sys.__stderr__)
+    yield
+    faulthandler.cancel_dump_traceback_later()
 
 
 @pytest.fixture

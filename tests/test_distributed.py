@@ -8,11 +8,10 @@ import os
 from fractions import Fraction
 from pathlib import Path
 
-import cloudpickle
+import dask
 import numpy as np
 import pytest
 from distributed import Client, LocalCluster
-from distributed.diagnostics.plugin import WorkerPlugin
 
 import certsym
 from certsym import cli, executor
@@ -48,8 +47,10 @@ def tampered(cert):
     return bad
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def cluster():
+    """An in-process cluster, closed after each test (later tests fork worker processes from
+    this process, better without another cluster's threads running in it)."""
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as c:
         yield c
 
@@ -133,33 +134,70 @@ def test_union_search_on_two_workers_equals_one_process(cluster, monkeypatch):
     assert len(one[1]) == 10 and two == one
 
 
-class KillOnce(WorkerPlugin):
-    """The first task to start executing on any worker kills its process (once: a flag file)."""
+KILL_RUN = r"""
+import json, os, sys
+from pathlib import Path
+from distributed import Client, LocalCluster
+from distributed.diagnostics.plugin import WorkerPlugin
+from certsym.checker import check_certificate
+from certsym.checker.distributed import Executor
 
-    def __init__(self, flag: str):
+
+class KillOnce(WorkerPlugin):
+    # the first task to start executing on any worker kills its process (once: the flag file,
+    # created atomically, so of two workers starting tasks at once only one dies)
+    def __init__(self, flag):
         self.flag = flag
 
     def transition(self, key, start, finish, **kwargs):
-        if finish == "executing" and not os.path.exists(self.flag):
-            Path(self.flag).write_text("killed")
-            os._exit(1)
+        if finish != "executing":
+            return
+        try:
+            os.close(os.open(self.flag, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            return
+        os._exit(1)
 
 
-def test_a_worker_killed_mid_run_changes_nothing(tampered, tmp_path):
-    import test_distributed
-    cloudpickle.register_pickle_by_value(test_distributed)
-    one = check_certificate(tampered, str(SYSTEM))
-    flag = tmp_path / "killed"
+if __name__ == "__main__":
+    cert, system, flag, out = sys.argv[1:]
+    doc = json.loads(Path(cert).read_text())
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                       silence_logs=50) as c, Client(c) as client:
-        client.register_plugin(KillOnce(str(flag)))
+        client.register_plugin(KillOnce(flag))
         ex = Executor(scheduler=c.scheduler_address)
         ex.ready.wait()      # connected, so the chunks go to the workers and one of them dies
         try:
-            two = check_certificate(tampered, str(SYSTEM), executor=ex)
+            verdict = check_certificate(doc, system, executor=ex)
         finally:
             ex.close()
+    Path(out).write_text(json.dumps({"verdict": verdict, "error": repr(ex.error)}))
+"""
+
+
+def test_a_worker_killed_mid_run_changes_nothing(tampered, tmp_path):
+    """In a fresh process (as the command line runs; a worker forked or restarted from pytest's
+    process, which runs this module's in-process cluster, could inherit a held lock): a worker
+    dies at its first task, its chunk is re-run, and the verdict and reasons are those of one
+    process. The child is killed if it hangs (a failure, not a verdict)."""
+    import signal
+    import subprocess
+    import sys
+    one = check_certificate(tampered, str(SYSTEM))
+    (tmp_path / "run.py").write_text(KILL_RUN)
+    (tmp_path / "cert.json").write_text(json.dumps(tampered))
+    flag, out = tmp_path / "killed", tmp_path / "out.json"
+    child = subprocess.Popen([sys.executable, str(tmp_path / "run.py"), str(tmp_path / "cert.json"), str(SYSTEM),
+                              str(flag), str(out)], start_new_session=True, cwd=tmp_path)
+    try:
+        child.wait(timeout=600)
+    except subprocess.TimeoutExpired:
+        os.killpg(child.pid, signal.SIGKILL)
+        child.wait()
+        pytest.fail("the run with a killed worker hung (600 s)")
+    assert child.returncode == 0
     assert flag.exists(), "no worker was killed"
+    two = json.loads(out.read_text())["verdict"]
     assert _dump(two) == _dump(one)
 
 
@@ -208,3 +246,17 @@ def test_the_command_line_default_is_the_machine_s_cores(monkeypatch):
     assert made == [1]
     with executor.using(None) as ex:
         assert made == [1, 1] and ex.workers == 1
+
+
+def test_a_local_cluster_leaves_dask_s_start_method_as_it_was():
+    """The local cluster forks its first workers under a scoped setting: afterwards dask's
+    start method is what it was (set globally, every later cluster of the process forked its
+    workers, and its nannies' restarts, from a process running other clusters' threads)."""
+    before = dask.config.get("distributed.worker.multiprocessing-method")
+    ex = Executor(2)
+    try:
+        assert ex.ready.wait(120) and ex.error is None, ex.error
+        assert ex.map(_square, 2, [1, 2, 3, 4]) == [2, 8, 18, 32]
+    finally:
+        ex.close()
+    assert dask.config.get("distributed.worker.multiprocessing-method") == before

@@ -83,10 +83,15 @@ class Executor:
                 self.client = Client(self.scheduler, timeout="30s")
             else:
                 import dask  # noqa: PLC0415
-                if "fork" in multiprocessing.get_all_start_methods():   # workers start in 0.2 s, not 1-4 s
-                    dask.config.set({"distributed.worker.multiprocessing-method": "fork"})
-                self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, silence_logs=50)
+                # the first workers are forked (they start in 0.2 s, not 1-4 s); the setting is
+                # scoped to this start: set globally, it made every later cluster of the process
+                # fork its workers (and a nanny's restart of a dead worker) from a process with
+                # other clusters' threads running, where a child can inherit a held lock
+                method = "fork" if "fork" in multiprocessing.get_all_start_methods() else \
+                    dask.config.get("distributed.worker.multiprocessing-method")
+                with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+                    self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                dashboard_address=None, silence_logs=50)
                 self.client = Client(self.cluster)
             self.client.wait_for_workers(1, timeout=60)
             self.capacity = 2 * len(self.client.nthreads())
