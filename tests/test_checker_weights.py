@@ -483,30 +483,39 @@ def test_no_lie_bounding_box_rejects(cert):
 # ----------------------------------------------------------------------------- interval kernels
 
 def test_interval_polynomial_encloses_exact_values():
+    """PolySet (polynomials evaluated together, each monomial's range once, the coefficients
+    aligned once): every value encloses its polynomial's exact values on the box, and equals
+    idot over the (monomial range, coefficient) pairs."""
     rng = random.Random(3)
     ctx = flint.fmpq_mpoly_ctx.get(("x", 2), "degrevlex")
     for trial in range(20):
-        terms = {(i, j): Fraction(rng.randint(-9, 9), rng.choice([1, 3, 7, 10, 2**40 + 1]))
-                 for i in range(5) for j in range(5) if i + j <= 5 and rng.random() < 0.6}
-        poly = ctx.from_dict({m: flint.fmpq(c.numerator, c.denominator) for m, c in terms.items() if c})
-        pw = kernel.Powers()
-        compiled = kernel.iv_poly(poly, pw)
+        pw, polys, compiled = kernel.Powers(), [], []
+        for _ in range(3):
+            terms = {(i, j): Fraction(rng.randint(-9, 9), rng.choice([1, 3, 7, 10, 2**40 + 1]))
+                     for i in range(5) for j in range(5) if i + j <= 5 and rng.random() < 0.6}
+            polys.append(terms)
+            compiled.append(kernel.iv_poly(ctx.from_dict({m: flint.fmpq(c.numerator, c.denominator)
+                                                          for m, c in terms.items() if c}), pw))
         box = []
         for _ in range(2):
             a = Fraction(rng.randint(-30, 30), rng.choice([7, 10, 3]))
             box.append((a, a + Fraction(rng.randint(0, 30), rng.choice([7, 10, 3]))))
         X = [arithmetic.span_interval(a, b) for a, b in box]
-        lo, hi = (arithmetic.frac(e) for e in kernel.iv_eval(compiled, pw.compute(X)))
+        ps = kernel.PolySet(compiled)
+        values, M = ps(pw.compute(X)), ps.ranges(pw.compute(X))
         points = list(itertools.product(*box))
         points += [tuple(a + (b - a) * Fraction(rng.randint(0, 16), 16) for a, b in box) for _ in range(10)]
-        for x in points:
-            v = sum(c * x[0] ** i * x[1] ** j for (i, j), c in terms.items())
-            assert lo <= v <= hi, (trial, x)
+        for terms, col, value in zip(polys, ps.cols, values):
+            assert value == kernel.idot(arithmetic.ZERO, [(M[r], c) for r, c in col])
+            lo, hi = (arithmetic.frac(e) for e in value)
+            for x in points:
+                v = sum(c * x[0] ** i * x[1] ** j for (i, j), c in terms.items())
+                assert lo <= v <= hi, (trial, x)
     # even powers: the exact range, 0 included when the box straddles 0
     pw = kernel.Powers()
-    sq = kernel.iv_poly(ctx.from_dict({(2, 0): 1}), pw)
-    lo, hi = (arithmetic.frac(e) for e in kernel.iv_eval(sq, pw.compute([arithmetic.span_interval(Fraction(-1, 2), Fraction(1, 4)),
-                                                                        arithmetic.span_interval(Fraction(0), Fraction(0))])))
+    sq = kernel.PolySet([kernel.iv_poly(ctx.from_dict({(2, 0): 1}), pw)])
+    lo, hi = (arithmetic.frac(e) for e in sq(pw.compute([arithmetic.span_interval(Fraction(-1, 2), Fraction(1, 4)),
+                                                          arithmetic.span_interval(Fraction(0), Fraction(0))]))[0])
     assert lo == 0 and hi == Fraction(1, 4)
 
 

@@ -42,7 +42,7 @@ def test_imul_is_mpi_mul():
 
 def test_idot_and_fixeddot_enclose_and_are_tighter():
     rng = random.Random(2)
-    checked = 0
+    checked = rounded_once = 0
     for _ in range(6000):
         init, pairs = _interval(rng), [(_interval(rng), _interval(rng)) for _ in range(rng.randint(1, 6))]
         got, fixed = idot(init, pairs), FixedDot([[y] for _, y in pairs], [init])([x for x, _ in pairs])[0]
@@ -57,7 +57,34 @@ def test_idot_and_fixeddot_enclose_and_are_tighter():
         assert frac(got[0]) <= lo and hi <= frac(got[1])
         assert frac(term[0]) <= frac(got[0]) and frac(got[1]) <= frac(term[1])
         assert fixed == got
+        # the exact sums rounded outward once, or (alignments beyond MAX_SHIFT) the term-by-term result
+        once = (libmp.from_rational(lo.numerator, lo.denominator, 53, libmp.round_floor),
+                libmp.from_rational(hi.numerator, hi.denominator, 53, libmp.round_ceiling))
+        assert got in (once, term)
+        rounded_once += got == once
         checked += 1
-    assert checked > 3000
+    assert checked > 3000 and rounded_once > 0.8 * checked
     assert idot((libmp.fzero,) * 2, []) == (libmp.fzero,) * 2
     assert frac(idot((libmp.fzero,) * 2, [((libmp.fone,) * 2, (libmp.from_int(-3),) * 2)])[0]) == Fraction(-3)
+
+
+def test_relu_is_max_with_zero_at_both_ends():
+    from certsym.checker.arithmetic import relu
+    rng = random.Random(3)
+    for _ in range(5000):
+        x = _interval(rng)
+        want = tuple(e if libmp.mpf_sign(e) >= 0 else libmp.fzero for e in x)
+        assert relu(x) == want, x
+    assert relu((libmp.fnan, libmp.fnan)) == (libmp.fnan, libmp.fnan)
+    assert relu((libmp.fninf, libmp.finf)) == (libmp.fzero, libmp.finf)
+
+
+def test_isquare_is_mpi_square():
+    from certsym.checker.arithmetic import isquare
+    rng = random.Random(4)
+    for _ in range(20000):
+        x = _interval(rng, rng.choice([53, 54, 80]))
+        assert isquare(x) == libmpi.mpi_square(x, 53), x
+    for x in ((libmp.from_int(-3), libmp.from_int(3)), (libmp.from_int(-3), libmp.from_int(2)),
+              (libmp.from_int(-2), libmp.from_int(3)), (libmp.fnan, libmp.fnan)):
+        assert isquare(x) == libmpi.mpi_square(x, 53), x

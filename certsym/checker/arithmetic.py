@@ -55,6 +55,22 @@ def imul(x: tuple, y: tuple, prec: int = IV_PREC) -> tuple:
         return _mul(b, c, prec, FLOOR), _mul(a, c, prec, CEIL)
     lo, lo2, hi, hi2 = _mul(a, d, prec, FLOOR), _mul(b, c, prec, FLOOR), _mul(a, c, prec, CEIL), _mul(b, d, prec, CEIL)
     return (lo if _lt(lo, lo2) else lo2), (hi2 if _lt(hi, hi2) else hi)
+def isquare(x: tuple, prec: int = IV_PREC) -> tuple:
+    """[a, b]^2 with the lower end rounded down and the upper up: mpmath's mpi_square, its case
+    analysis read from the sign bits of finite raw mpf (the same end points, each the rounded
+    square of the end mpi_square picks; |a| and -a square alike). Infinite or nan ends:
+    mpi_square itself."""
+    a, b = x
+    if a[3] < 0 or b[3] < 0:
+        return libmpi.mpi_square(x, prec)
+    if not a[0]:                         # 0 <= a <= b
+        return _mul(a, a, prec, FLOOR), _mul(b, b, prec, CEIL)
+    if b[0] or not b[1]:                 # a <= b <= 0
+        return _mul(b, b, prec, FLOOR), _mul(a, a, prec, CEIL)
+    m = a if _lt(b, libmp.mpf_neg(a)) else b   # a < 0 < b: the end of larger magnitude
+    return libmp.fzero, _mul(m, m, prec, CEIL)
+
+
 GUARD = libmp.from_int(EXP_GUARD)
 
 
@@ -110,8 +126,10 @@ def midpoint(x: tuple):
 
 
 def relu(z: tuple) -> tuple:
+    """[max(a, 0), max(b, 0)]: a raw mpf is < 0 exactly when its sign bit is set (mpmath has no
+    negative zero; nan keeps sign bit 0 and stays nan, as with mpf_sign)."""
     a, b = z
-    return (a if libmp.mpf_sign(a) >= 0 else libmp.fzero, b if libmp.mpf_sign(b) >= 0 else libmp.fzero)
+    return (libmp.fzero if a[0] else a, libmp.fzero if b[0] else b)
 
 
 def drelu(z: tuple) -> tuple:

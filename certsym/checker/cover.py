@@ -7,7 +7,7 @@ import re
 import mpmath.libmp as libmp
 
 from .arithmetic import IV_PREC, ZERO, frac, iadd, isub, midpoint, rat_interval, span_interval
-from .kernel import Powers, idot, iv_eval, iv_poly, mean_value_form
+from .kernel import PolySet, Powers, idot, iv_poly, mean_value_form
 from .limits import MAX_LEAVES, at_most
 from .network import Network, iv_forward, iv_jacobian, iv_network, iv_preactivations
 from .problem import Problem
@@ -36,6 +36,17 @@ class LeafTests:
                             for d, m in zip(P.dB, P.models)] for k in range(P.S.n)]
         else:
             self.p = c(P.p)
+        # kernel: the polynomials evaluated together on a leaf are PolySets (each monomial once)
+        self.set_B, self.set_dB = PolySet([self.B]), PolySet(self.dB)
+        self.set_lie = [PolySet([g]) for _, g in self.lie]
+        if target == "state-wise":
+            self.set_parts = PolySet([q for part in self.parts for q in part[:3]])
+            self.pairs = sorted({(min(i, k), max(i, k)) for k, row in enumerate(self.second)
+                                 for i, (ddB, _, _) in enumerate(row) if ddB})
+            self.set_second = PolySet([self.second[k][i][0] for i, k in self.pairs]
+                                      + [q for row in self.second for _, dF0, dF1 in row for q in (dF0, dF1)])
+        else:
+            self.set_p = PolySet([self.p])
         # interval operations of one leaf test at most (the cover budget, limits.py): every
         # compiled polynomial twice (the extension and the mean-value form), the network's
         # passes over both layers (forward pass, Jacobian) for every coordinate
@@ -47,11 +58,11 @@ class LeafTests:
 
     def affine(self, pw: list) -> tuple:
         """A = sum_i D_i (F0_i + R0_i), Bb = sum_i D_i (F1_i + R1_i), and the parts."""
-        D, F0s, F1s = [], [], []
-        for dB, F0, F1, R0, R1 in self.parts:
-            D.append(iv_eval(dB, pw))
-            F0s.append(iadd(iv_eval(F0, pw), R0, IV_PREC) if R0 != ZERO else iv_eval(F0, pw))  # kernel: + [0, 0]
-            F1s.append(iadd(iv_eval(F1, pw), R1, IV_PREC) if R1 != ZERO else iv_eval(F1, pw))
+        D, F0s, F1s, vals = [], [], [], self.set_parts(pw)
+        for i, (_, _, _, R0, R1) in enumerate(self.parts):
+            D.append(vals[3 * i])
+            F0s.append(iadd(vals[3 * i + 1], R0, IV_PREC) if R0 != ZERO else vals[3 * i + 1])  # kernel: + [0, 0]
+            F1s.append(iadd(vals[3 * i + 2], R1, IV_PREC) if R1 != ZERO else vals[3 * i + 2])
         return idot(ZERO, zip(D, F0s)), idot(ZERO, zip(D, F1s)), D, F0s, F1s
 
     def cond_mean_value(self, X, Wiv, pw, Bb, D, F0s, F1s, U, pre):
@@ -59,33 +70,36 @@ class LeafTests:
         C = [(m, m) for m in map(midpoint, X)]
         Ac, Bc, _, _, _ = self.affine(self.pc.compute(C))
         J = iv_jacobian(self.N, Wiv, X, pre)
-        hessian, G = {}, []      # kernel: d2B/dx_i dx_k = d2B/dx_k dx_i, each evaluated once
+        vals = self.set_second(pw)   # kernel: d2B/dx_i dx_k = d2B/dx_k dx_i, each evaluated once
+        hessian = {}
+        for (i, k), h in zip(self.pairs, vals):
+            hessian[(i, k)] = hessian[(k, i)] = h
+        G, first = [], iter(vals[len(self.pairs):])
         for k, row in enumerate(self.second):
             dA, dBb = [], []     # kernel: a product with an empty polynomial (exactly 0) is left out
             for i, (ddB, dF0, dF1) in enumerate(row):
+                vF0, vF1 = next(first), next(first)
                 if ddB:
-                    if (i, k) not in hessian:
-                        hessian[(i, k)] = hessian[(k, i)] = iv_eval(ddB, pw)
                     dA.append((hessian[(i, k)], F0s[i]))
                     dBb.append((hessian[(i, k)], F1s[i]))
                 if dF0:
-                    dA.append((D[i], iv_eval(dF0, pw)))
+                    dA.append((D[i], vF0))
                 if dF1:
-                    dBb.append((D[i], iv_eval(dF1, pw)))
+                    dBb.append((D[i], vF1))
             G.append(idot(ZERO, dA + [(idot(ZERO, dBb), U), (Bb, J[k])]))
         return mean_value_form(idot(Ac, [(Bc, iv_forward(self.N, Wiv, C))]), G, X, C)[0]
 
     def B_range(self, X: list, natural: tuple | None = None) -> tuple:
         """B(X): the natural extension (given, or computed) intersected with the mean-value form
         at the midpoint."""
-        lo, hi = natural or iv_eval(self.B, self.pB.compute(X))
-        C, D = [(m, m) for m in map(midpoint, X)], self.pD.compute(X)
-        mv = mean_value_form(iv_eval(self.B, self.pB.compute(C)), [iv_eval(d, D) for d in self.dB], X, C)
+        lo, hi = natural or self.set_B(self.pB.compute(X))[0]
+        C = [(m, m) for m in map(midpoint, X)]
+        mv = mean_value_form(self.set_B(self.pB.compute(C))[0], self.set_dB(self.pD.compute(X)), X, C)
         return (lo if libmp.mpf_ge(lo, mv[0]) else mv[0]), (hi if libmp.mpf_le(hi, mv[1]) else mv[1])
 
     def check(self, reason: str, X: list, Wiv) -> str | None:
         if reason in ("B>0", "B<0"):
-            lo, hi = natural = iv_eval(self.B, self.pB.compute(X))
+            lo, hi = natural = self.set_B(self.pB.compute(X))[0]
             # kernel: the cheapest discharge first; the intersection only raises lo and lowers hi
             if not (libmp.mpf_sign(lo) > 0 if reason == "B>0" else libmp.mpf_sign(hi) < 0):
                 lo, hi = self.B_range(X, natural)
@@ -94,8 +108,7 @@ class LeafTests:
             return None if libmp.mpf_sign(hi) < 0 else f"upper(B(X)) = {libmp.to_str(hi, 8)} is not < 0"
         if reason.startswith("out:"):
             j = int(reason[4:])
-            pw, g = self.lie[j]
-            hi = iv_eval(g, pw.compute(X))[1]
+            hi = self.set_lie[j](self.lie[j][0].compute(X))[0][1]
             return None if libmp.mpf_sign(hi) < 0 else f"upper(g_{j}(X)) = {libmp.to_str(hi, 8)} is not < 0"
         pw = self.pc.compute(X)
         pre = iv_preactivations(self.N, Wiv, X)
@@ -109,7 +122,7 @@ class LeafTests:
             if libmp.mpf_sign(mv) > 0:
                 return None
             return f"lower(A + Bb*U) = {libmp.to_str(lo, 8)} and its mean-value form {libmp.to_str(mv, 8)} are not > 0"
-        lo, hi = isub(U, iv_eval(self.p, pw), IV_PREC)
+        lo, hi = isub(U, self.set_p(pw)[0], IV_PREC)
         if -self.gamma <= frac(lo) and frac(hi) <= self.gamma:
             return None
         return f"U - p(X) in [{libmp.to_str(lo, 8)}, {libmp.to_str(hi, 8)}] is not inside [-gamma, gamma]"

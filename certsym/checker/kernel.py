@@ -1,14 +1,15 @@
 """The checker's leaf kernel (docs/CERTIFICATE.md, "Arithmetic"), performance only in how it
 computes, not in what: interval dot products accumulated exactly and rounded outward once (idot,
 FixedDot for the network's fixed weight matrices), the mean-value form, and polynomials compiled
-once, with each power a leaf needs computed once per leaf and shared by all terms. Every value
-contains the exact range and lies inside the term-by-term imul/iadd result."""
+once and evaluated together (PolySet: each power and monomial a leaf needs computed once per
+leaf and shared by all terms). Every value contains the exact range; idot and FixedDot lie inside
+the term-by-term imul/iadd result."""
 
 from fractions import Fraction
 
 import mpmath.libmp as libmp
 
-from .arithmetic import CEIL, FLOOR, IV_PREC, ONE, ZERO, iadd, imul, ipow, isub, rat_interval
+from .arithmetic import CEIL, FLOOR, IV_PREC, ONE, ZERO, iadd, imul, ipow, isquare, isub, rat_interval
 
 # Other performance-only choices are marked `kernel:` where they stand (network.py: the layers
 # as FixedDot; cover.py: Hessian, empty products, order, the cheapest discharge first).
@@ -21,21 +22,6 @@ def _rounded_dot(init: tuple, pairs: list) -> tuple:
     for x, y in pairs:
         acc = iadd(acc, imul(x, y), IV_PREC)
     return acc
-
-
-def _plus(m: int, e: int, p: tuple, q: tuple) -> tuple:
-    """m 2^e + p * q exactly, as (m', e') (e' None beyond MAX_SHIFT)."""
-    t = p[1] * q[1]
-    if not t:
-        return m, e
-    f = p[2] + q[2]
-    if p[0] != q[0]:
-        t = -t
-    if not m:
-        return t, f
-    if f >= e:
-        return (m + (t << (f - e)), e) if f - e <= MAX_SHIFT else (m, None)
-    return ((m << (e - f)) + t, f) if e - f <= MAX_SHIFT else (m, None)
 
 
 def idot(init: tuple, pairs) -> tuple:
@@ -72,23 +58,50 @@ def idot(init: tuple, pairs) -> tuple:
         else:                                # both contain 0 inside: compare exact products
             p, q = (a, d) if libmp.mpf_le(libmp.mpf_mul(a, d), libmp.mpf_mul(b, c)) else (b, c)
             r, t = (b, d) if libmp.mpf_le(libmp.mpf_mul(a, c), libmp.mpf_mul(b, d)) else (a, c)
-        lm, le = _plus(lm, le, p, q)          # lower end += p * q exactly
-        hm, he = _plus(hm, he, r, t)          # upper end += r * t exactly
-        if le is None or he is None:
-            return _rounded_dot(init, pairs)
+        # kernel: the lower end += p * q, the upper end += r * t, exactly (as m 2^e), written out
+        m = p[1] * q[1]
+        if m:
+            f = p[2] + q[2]
+            if p[0] != q[0]:
+                m = -m
+            if not lm:
+                lm, le = m, f
+            elif f >= le:
+                if f - le > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                lm += m << (f - le)
+            else:
+                if le - f > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                lm, le = (lm << (le - f)) + m, f
+        m = r[1] * t[1]
+        if m:
+            f = r[2] + t[2]
+            if r[0] != t[0]:
+                m = -m
+            if not hm:
+                hm, he = m, f
+            elif f >= he:
+                if f - he > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                hm += m << (f - he)
+            else:
+                if he - f > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                hm, he = (hm << (he - f)) + m, f
     return libmp.from_man_exp(lm, le, IV_PREC, FLOOR), libmp.from_man_exp(hm, he, IV_PREC, CEIL)
 
 
 def _ints(ends: list, floor_exp: int | None = None):
     """The finite raw mpf ends as signed integers times 2^E, E = the least exponent (at most
     floor_exp); None if an end is infinite or nan or the exponents spread beyond MAX_SHIFT."""
-    if any(x[3] < 0 for x in ends):
+    if min([x[3] for x in ends], default=0) < 0:
         return None
     exps = [x[2] for x in ends if x[1]]
     E = min(exps, default=0) if floor_exp is None else min(exps + [floor_exp])
     if exps and max(exps) - E > MAX_SHIFT:
         return None
-    return [(-x[1] if x[0] else x[1]) << (x[2] - E) if x[1] else 0 for x in ends], E
+    return [((-m if s else m) << (e - E) if m else 0) for s, m, e, _ in ends], E
 
 
 class FixedDot:
@@ -133,7 +146,7 @@ class FixedDot:
 
 
 class Powers:
-    """The power ranges X_i^k one leaf test needs (mpi_pow_int: exact, even powers >= 0)."""
+    """The power ranges X_i^k one leaf test needs (isquare, mpi_pow_int: outward rounded, even powers >= 0)."""
 
     def __init__(self):
         self.pairs, self.slot = [], {}
@@ -145,7 +158,7 @@ class Powers:
         return self.slot[(i, k)]
 
     def compute(self, X: list) -> list:
-        return [X[i] if k == 1 else ipow(X[i], k, IV_PREC) for i, k in self.pairs]
+        return [X[i] if k == 1 else isquare(X[i]) if k == 2 else ipow(X[i], k, IV_PREC) for i, k in self.pairs]
 
 
 def iv_poly(poly, powers: Powers) -> list:
@@ -155,18 +168,66 @@ def iv_poly(poly, powers: Powers) -> list:
     return [(rat_interval(c), tuple(powers.index(i, k) for i, k in enumerate(m) if k)) for m, c in terms if c]
 
 
-def iv_eval(terms: list, pw: list) -> tuple:
-    """Natural interval extension: the terms ((c * X_i1^k1) * X_i2^k2) * ... summed (idot: the
-    last product of each term and the sum exact, rounded once)."""
-    if len(terms) < 2 and not (terms and terms[0][1]):   # kernel: no term, or a constant (exact)
-        return terms[0][0] if terms else ZERO
-    pairs = []
-    for c, slots in terms:
-        t = c
-        for s in slots[:-1]:
-            t = imul(t, pw[s], IV_PREC)
-        pairs.append((t, pw[slots[-1]] if slots else ONE))
-    return idot(ZERO, pairs)
+class PolySet:
+    """Polynomials compiled by iv_poly over one Powers, evaluated together on a leaf: each
+    distinct monomial's range once (the imul product of its power ranges; a single power as it
+    is, the constant monomial [1, 1]), then every polynomial as idot(0, [(monomial, coefficient)])
+    over its terms, computed as FixedDot computes it: the coefficients aligned as integers once,
+    the monomial ranges once per call, every product exact with the end points imul picks, each
+    end rounded outward once. So each value contains the polynomial's exact range over the box.
+    Infinite ends or alignments beyond MAX_SHIFT: idot itself on the same pairs."""
+
+    def __init__(self, polys: list):
+        self.monomials, where, self.cols = [], {}, []
+        for terms in polys:
+            col = []
+            for c, slots in terms:
+                if slots not in where:
+                    where[slots] = len(self.monomials)
+                    self.monomials.append(slots)
+                col.append((where[slots], c))
+            self.cols.append(col)
+        got = _ints([e for col in self.cols for _, c in col for e in c])
+        self.fixed = None
+        if got is not None:
+            v, self.E = got
+            it = iter(v)
+            self.fixed = [[(r, next(it), next(it)) for r, _ in col] for col in self.cols]
+
+    def ranges(self, pw: list) -> list:
+        out = []
+        for slots in self.monomials:
+            if not slots:
+                out.append(ONE)
+            else:
+                t = pw[slots[0]]
+                for s in slots[1:]:
+                    t = imul(t, pw[s], IV_PREC)
+                out.append(t)
+        return out
+
+    def __call__(self, pw: list) -> list:
+        M = self.ranges(pw)
+        got = None if self.fixed is None else _ints([e for x in M for e in x], 0)
+        if got is None:
+            return [idot(ZERO, [(M[r], c) for r, c in col]) for col in self.cols]
+        v, Ex = got
+        e, out = self.E + Ex, []
+        for col in self.fixed:
+            lo = hi = 0
+            for r, wl, wh in col:
+                xl, xh = v[2 * r], v[2 * r + 1]
+                if xl >= 0:
+                    lo += (xl if wl >= 0 else xh) * wl
+                    hi += (xh if wh >= 0 else xl) * wh
+                elif xh <= 0:
+                    lo += (xl if wh >= 0 else xh) * wh
+                    hi += (xh if wl >= 0 else xl) * wl
+                else:
+                    lo += min(xl * wh, xh * wl)
+                    hi += max(xl * wl, xh * wh)
+            out.append((libmp.from_man_exp(lo, e, IV_PREC, FLOOR), libmp.from_man_exp(hi, e, IV_PREC, CEIL)))
+        return out
 
 
 def mean_value_form(fc: tuple, G: list, X: list, C: list) -> tuple:
