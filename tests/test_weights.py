@@ -225,3 +225,29 @@ def test_mean_value_forms_are_sound_and_used(lds_full):
     nat = intervals.iadd(a, intervals.imul(b, network_bounds.network_range(bnn, W, l, h)))[0]
     assert (nat <= 0).sum() > 0
     assert check_certificate(cert)["verdict"] == "ACCEPT"
+
+
+def test_outward_rounding_is_at_least_nextafter_and_at_most_two_floats():
+    """intervals.down/up (the generator's fast outward rounding): for every float64, including
+    0, subnormals, the ends of the range, infinities and nan, down(x) <= nextafter(x, -inf) and at
+    most two floats below x (three near the subnormals); up mirrored; scalars as arrays."""
+    with np.errstate(all="ignore"):   # overflow to inf and inf - inf are part of the test
+        rng = np.random.default_rng(7)
+        tiny, big = 5e-324, np.finfo(np.float64).max
+        special = np.array([0.0, tiny, -tiny, 3 * tiny, 2.0 ** -1022, -(2.0 ** -1022), 2.0 ** -1000, 1.0, -1.0,
+                            2.0, 0.5, big, -big, np.inf, -np.inf, 2.0 ** 1023, -(2.0 ** 1023)])
+        x = np.concatenate([special, rng.normal(size=20000) * 10.0 ** rng.integers(-320, 308, 20000),
+                            rng.integers(-2**62, 2**62, 20000).view(np.float64)])
+        x = x[~np.isnan(x)]
+        for f, way in ((intervals.down, -np.inf), (intervals.up, np.inf)):
+            got, one = f(x), np.nextafter(x, way)
+            two = np.nextafter(one, way)
+            three = np.nextafter(two, way)
+            assert ((got <= one) if way < 0 else (got >= one)).all()
+            normal = np.abs(x) >= 2.0 ** -1000    # near the subnormals, eta can add one more float
+            assert (((got >= two) if way < 0 else (got <= two)) | ~normal).all()
+            assert ((got >= three) if way < 0 else (got <= three)).all()
+            assert all(f(float(v)) == g for v, g in zip(x[:200], got[:200]))
+            assert np.isnan(f(np.array([np.nan]))).all()
+        assert intervals.down(np.inf) == big and intervals.up(-np.inf) == -big
+        assert intervals.down(np.float32(1.0)) == np.nextafter(np.float32(1.0), np.float32(-np.inf))
