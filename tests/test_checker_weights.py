@@ -505,7 +505,7 @@ def test_interval_polynomial_encloses_exact_values():
         values, M = ps(pw.compute(X)), ps.ranges(pw.compute(X))
         points = list(itertools.product(*box))
         points += [tuple(a + (b - a) * Fraction(rng.randint(0, 16), 16) for a, b in box) for _ in range(10)]
-        for terms, col, value in zip(polys, ps.cols, values):
+        for terms, col, value in zip(polys, ps.dot.cols, values):
             assert value == kernel.idot(arithmetic.ZERO, [(M[r], c) for r, c in col])
             lo, hi = (arithmetic.frac(e) for e in value)
             for x in points:

@@ -45,7 +45,7 @@ def test_idot_and_fixeddot_enclose_and_are_tighter():
     checked = rounded_once = 0
     for _ in range(6000):
         init, pairs = _interval(rng), [(_interval(rng), _interval(rng)) for _ in range(rng.randint(1, 6))]
-        got, fixed = idot(init, pairs), FixedDot([[y] for _, y in pairs], [init])([x for x, _ in pairs])[0]
+        got, fixed = idot(init, pairs), FixedDot.dense([[y] for _, y in pairs], [init])([x for x, _ in pairs])[0]
         term = init
         for x, y in pairs:
             term = iadd(term, imul(x, y), 53)

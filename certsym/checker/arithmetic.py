@@ -55,6 +55,8 @@ def imul(x: tuple, y: tuple, prec: int = IV_PREC) -> tuple:
         return _mul(b, c, prec, FLOOR), _mul(a, c, prec, CEIL)
     lo, lo2, hi, hi2 = _mul(a, d, prec, FLOOR), _mul(b, c, prec, FLOOR), _mul(a, c, prec, CEIL), _mul(b, d, prec, CEIL)
     return (lo if _lt(lo, lo2) else lo2), (hi2 if _lt(hi, hi2) else hi)
+
+
 def isquare(x: tuple, prec: int = IV_PREC) -> tuple:
     """[a, b]^2 with the lower end rounded down and the upper up: mpmath's mpi_square, its case
     analysis read from the sign bits of finite raw mpf (the same end points, each the rounded

@@ -1,9 +1,9 @@
 """The checker's leaf kernel (docs/CERTIFICATE.md, "Arithmetic"), performance only in how it
 computes, not in what: interval dot products accumulated exactly and rounded outward once (idot,
-FixedDot for the network's fixed weight matrices), the mean-value form, and polynomials compiled
-once and evaluated together (PolySet: each power and monomial a leaf needs computed once per
-leaf and shared by all terms). Every value contains the exact range; idot and FixedDot lie inside
-the term-by-term imul/iadd result."""
+FixedDot for fixed columns: the network's weights, the polynomials' coefficients), the mean-value
+form, and polynomials compiled once and evaluated together (PolySet: each power and monomial a
+leaf needs computed once per leaf and shared by all terms). Every value contains the exact
+range; idot and FixedDot lie inside the term-by-term imul/iadd result."""
 
 from fractions import Fraction
 
@@ -22,6 +22,21 @@ def _rounded_dot(init: tuple, pairs: list) -> tuple:
     for x, y in pairs:
         acc = iadd(acc, imul(x, y), IV_PREC)
     return acc
+
+
+def _plus(m: int, e: int, p: tuple, q: tuple) -> tuple:
+    """m 2^e + p * q exactly, as (m', e') (e' None beyond MAX_SHIFT)."""
+    t = p[1] * q[1]
+    if not t:
+        return m, e
+    f = p[2] + q[2]
+    if p[0] != q[0]:
+        t = -t
+    if not m:
+        return t, f
+    if f >= e:
+        return (m + (t << (f - e)), e) if f - e <= MAX_SHIFT else (m, None)
+    return ((m << (e - f)) + t, f) if e - f <= MAX_SHIFT else (m, None)
 
 
 def idot(init: tuple, pairs) -> tuple:
@@ -58,37 +73,10 @@ def idot(init: tuple, pairs) -> tuple:
         else:                                # both contain 0 inside: compare exact products
             p, q = (a, d) if libmp.mpf_le(libmp.mpf_mul(a, d), libmp.mpf_mul(b, c)) else (b, c)
             r, t = (b, d) if libmp.mpf_le(libmp.mpf_mul(a, c), libmp.mpf_mul(b, d)) else (a, c)
-        # kernel: the lower end += p * q, the upper end += r * t, exactly (as m 2^e), written out
-        m = p[1] * q[1]
-        if m:
-            f = p[2] + q[2]
-            if p[0] != q[0]:
-                m = -m
-            if not lm:
-                lm, le = m, f
-            elif f >= le:
-                if f - le > MAX_SHIFT:
-                    return _rounded_dot(init, pairs)
-                lm += m << (f - le)
-            else:
-                if le - f > MAX_SHIFT:
-                    return _rounded_dot(init, pairs)
-                lm, le = (lm << (le - f)) + m, f
-        m = r[1] * t[1]
-        if m:
-            f = r[2] + t[2]
-            if r[0] != t[0]:
-                m = -m
-            if not hm:
-                hm, he = m, f
-            elif f >= he:
-                if f - he > MAX_SHIFT:
-                    return _rounded_dot(init, pairs)
-                hm += m << (f - he)
-            else:
-                if he - f > MAX_SHIFT:
-                    return _rounded_dot(init, pairs)
-                hm, he = (hm << (he - f)) + m, f
+        lm, le = _plus(lm, le, p, q)          # lower end += p * q exactly
+        hm, he = _plus(hm, he, r, t)          # upper end += r * t exactly
+        if le is None or he is None:
+            return _rounded_dot(init, pairs)
     return libmp.from_man_exp(lm, le, IV_PREC, FLOOR), libmp.from_man_exp(hm, he, IV_PREC, CEIL)
 
 
@@ -105,32 +93,39 @@ def _ints(ends: list, floor_exp: int | None = None):
 
 
 class FixedDot:
-    """z_j = b_j + sum_i X_i M_ij for every column j of a fixed interval matrix M (rows i) and
-    bias b: M and b as integers at one exponent (once), each X as integers at one exponent (once
-    per call), every product exact with the end points imul picks (for x >= 0: lo = x'wl with
-    x' = xl if wl >= 0 else xh, hi = x''wh; for x <= 0 the mirror; for x containing 0,
-    min(xl wh, xh wl) and max(xl wl, xh wh)), each end rounded outward once: the same value as
-    idot(b_j, zip(X, column j)), which it falls back to beyond MAX_SHIFT or for infinite ends."""
+    """z_j = b_j + sum of X_i w over the entries (i, w) of column j, for fixed interval columns
+    (a sparse matrix: column j lists its rows i and entries w) and bias b: the entries and b as
+    integers at one exponent (once), each X as integers at one exponent (once per call), every
+    product exact with the end points imul picks (for x >= 0: lo = x'wl with x' = xl if wl >= 0
+    else xh, hi = x''wh; for x <= 0 the mirror; for x containing 0, min(xl wh, xh wl) and
+    max(xl wl, xh wh)), each end rounded outward once: the same value as idot(b_j, [(X_i, w)]),
+    which it falls back to beyond MAX_SHIFT or for infinite ends."""
 
-    def __init__(self, M: list, b: list | None = None):
-        self.M, self.b = M, b if b is not None else [ZERO] * len(M[0])
-        rows, cols = len(M), len(self.b)
-        got = _ints([e for row in M for x in row for e in x] + [e for x in self.b for e in x])
+    def __init__(self, cols: list, b: list | None = None):
+        self.cols, self.b = cols, b if b is not None else [ZERO] * len(cols)
+        got = _ints([e for col in cols for _, w in col for e in w] + [e for x in self.b for e in x])
         self.fixed = None
         if got is not None:
             v, self.E = got
-            m = [[(v[2 * (i * cols + j)], v[2 * (i * cols + j) + 1]) for i in range(rows)] for j in range(cols)]
-            self.fixed = [(v[2 * (rows * cols + j)], v[2 * (rows * cols + j) + 1], m[j]) for j in range(cols)]
+            it = iter(v)
+            entries = [[(i, next(it), next(it)) for i, _ in col] for col in cols]
+            self.fixed = [(next(it), next(it), col) for col in entries]
+
+    @classmethod
+    def dense(cls, M: list, b: list | None = None) -> "FixedDot":
+        """The matrix M, rows i and columns j (every entry kept)."""
+        return cls([[(i, row[j]) for i, row in enumerate(M)] for j in range(len(M[0]))], b)
 
     def __call__(self, X: list) -> list:
         got = None if self.fixed is None else _ints([e for x in X for e in x], 0)
         if got is None:
-            return [idot(self.b[j], [(x, row[j]) for x, row in zip(X, self.M)]) for j in range(len(self.b))]
+            return [idot(b, [(X[i], w) for i, w in col]) for b, col in zip(self.b, self.cols)]
         v, Ex = got
-        xs, shift, out = [(v[2 * i], v[2 * i + 1]) for i in range(len(X))], -Ex, []
+        xs, shift, e, out = list(zip(v[0::2], v[1::2])), -Ex, self.E + Ex, []
         for blo, bhi, col in self.fixed:
             lo, hi = blo << shift, bhi << shift
-            for (xl, xh), (wl, wh) in zip(xs, col):
+            for i, wl, wh in col:
+                xl, xh = xs[i]
                 if xl >= 0:
                     lo += (xl if wl >= 0 else xh) * wl
                     hi += (xh if wh >= 0 else xl) * wh
@@ -140,7 +135,6 @@ class FixedDot:
                 else:
                     lo += min(xl * wh, xh * wl)
                     hi += max(xl * wl, xh * wh)
-            e = self.E + Ex
             out.append((libmp.from_man_exp(lo, e, IV_PREC, FLOOR), libmp.from_man_exp(hi, e, IV_PREC, CEIL)))
         return out
 
@@ -171,14 +165,12 @@ def iv_poly(poly, powers: Powers) -> list:
 class PolySet:
     """Polynomials compiled by iv_poly over one Powers, evaluated together on a leaf: each
     distinct monomial's range once (the imul product of its power ranges; a single power as it
-    is, the constant monomial [1, 1]), then every polynomial as idot(0, [(monomial, coefficient)])
-    over its terms, computed as FixedDot computes it: the coefficients aligned as integers once,
-    the monomial ranges once per call, every product exact with the end points imul picks, each
-    end rounded outward once. So each value contains the polynomial's exact range over the box.
-    Infinite ends or alignments beyond MAX_SHIFT: idot itself on the same pairs."""
+    is, the constant monomial [1, 1]), then every polynomial as the FixedDot of its coefficients
+    with those ranges, idot(0, [(monomial, coefficient)]) over its terms. So each value contains
+    the polynomial's exact range over the box."""
 
     def __init__(self, polys: list):
-        self.monomials, where, self.cols = [], {}, []
+        self.monomials, where, cols = [], {}, []
         for terms in polys:
             col = []
             for c, slots in terms:
@@ -186,13 +178,8 @@ class PolySet:
                     where[slots] = len(self.monomials)
                     self.monomials.append(slots)
                 col.append((where[slots], c))
-            self.cols.append(col)
-        got = _ints([e for col in self.cols for _, c in col for e in c])
-        self.fixed = None
-        if got is not None:
-            v, self.E = got
-            it = iter(v)
-            self.fixed = [[(r, next(it), next(it)) for r, _ in col] for col in self.cols]
+            cols.append(col)
+        self.dot = FixedDot(cols)
 
     def ranges(self, pw: list) -> list:
         out = []
@@ -207,27 +194,7 @@ class PolySet:
         return out
 
     def __call__(self, pw: list) -> list:
-        M = self.ranges(pw)
-        got = None if self.fixed is None else _ints([e for x in M for e in x], 0)
-        if got is None:
-            return [idot(ZERO, [(M[r], c) for r, c in col]) for col in self.cols]
-        v, Ex = got
-        e, out = self.E + Ex, []
-        for col in self.fixed:
-            lo = hi = 0
-            for r, wl, wh in col:
-                xl, xh = v[2 * r], v[2 * r + 1]
-                if xl >= 0:
-                    lo += (xl if wl >= 0 else xh) * wl
-                    hi += (xh if wh >= 0 else xl) * wh
-                elif xh <= 0:
-                    lo += (xl if wh >= 0 else xh) * wh
-                    hi += (xh if wl >= 0 else xl) * wl
-                else:
-                    lo += min(xl * wh, xh * wl)
-                    hi += max(xl * wl, xh * wh)
-            out.append((libmp.from_man_exp(lo, e, IV_PREC, FLOOR), libmp.from_man_exp(hi, e, IV_PREC, CEIL)))
-        return out
+        return self.dot(self.ranges(pw))
 
 
 def mean_value_form(fc: tuple, G: list, X: list, C: list) -> tuple:

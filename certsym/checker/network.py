@@ -143,14 +143,14 @@ def iv_network(N: Network, lo: list, hi: list) -> dict:
         out[p][f] = span_interval(a, b)
     H = len(out["b_0"])
     # kernel: the layers as FixedDot (exact dot products, once-aligned integers), per weight box
-    out["L0"] = FixedDot([out["W_0"][i * H:(i + 1) * H] for i in range(N.n_in)], out["b_0"])
-    out["L1"] = FixedDot([[w] for w in out["W_1"]], out["b_1"])
+    out["L0"] = FixedDot.dense([out["W_0"][i * H:(i + 1) * H] for i in range(N.n_in)], out["b_0"])
+    out["L1"] = FixedDot.dense([[w] for w in out["W_1"]], out["b_1"])
     if N.fixed is not None:
         out["mW"] = [[rat_interval(q) for q in row] for row in N.fixed[0]]
         out["mb"] = [rat_interval(q) for q in N.fixed[1]]
-        out["Lf"] = FixedDot(out["mW"], out["mb"])
+        out["Lf"] = FixedDot.dense(out["mW"], out["mb"])
     else:  # kernel: the products [W1_j] W0_kj of iv_jacobian
-        out["J"] = FixedDot([[imul(out["W_1"][j], out["W_0"][k * H + j], IV_PREC) for k in range(N.n_in)]
+        out["J"] = FixedDot.dense([[imul(out["W_1"][j], out["W_0"][k * H + j], IV_PREC) for k in range(N.n_in)]
                              for j in range(H)])
     return out
 

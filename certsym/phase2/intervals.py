@@ -1,7 +1,8 @@
 """The generator's interval kernel: float64 intervals as (lo, hi) numpy arrays, vectorized over
-boxes, with outward rounding (down, up: at least np.nextafter's) after every operation; the natural interval extension
-of an exact polynomial (IntervalPoly, terms in the certificate's order). Used to search covers
-quickly; the checker re-derives every leaf in its own arithmetic (certsym/checker/arithmetic.py).
+boxes, with outward rounding (down, up: at least np.nextafter's) after every operation; the
+natural interval extension of an exact polynomial (IntervalPoly, terms in the certificate's
+order). Used to search covers quickly; the checker re-derives every leaf in its own arithmetic
+(certsym/checker/arithmetic.py).
 """
 
 from __future__ import annotations
@@ -25,11 +26,11 @@ TWO_M52, ETA, MAXF = 2.0 ** -52, 5e-324, np.finfo(np.float64).max
 
 
 def down(x):
-    """A float <= nextafter(x, -inf), at most two floats below x (three near the subnormals): x - |x| 2^-52 - eta in
-    round-to-nearest (|x| 2^-52 is at least one unit in the last place of x, and x less it is
-    at most the float below x, so rounding to nearest cannot come back above it; eta, the least
-    subnormal, covers x = 0 and subnormal x), 5-6 times faster than np.nextafter on arrays; +inf
-    goes to the largest float, as with nextafter."""
+    """A float <= nextafter(x, -inf), at most two floats below x (three near the subnormals):
+    x - |x| 2^-52 - eta in round-to-nearest. |x| 2^-52 is at least one unit in the last place of
+    x, and x less it is at most the float below x, so rounding to nearest cannot come back above
+    it; eta, the least subnormal, covers x = 0 and subnormal x. 5-6 times faster than
+    np.nextafter on arrays; +inf goes to the largest float, as with nextafter."""
     r = x - np.abs(x) * TWO_M52 - ETA
     if r.dtype != np.float64:            # the argument above is float64's
         return np.nextafter(x, -INF)
