@@ -84,6 +84,60 @@ def test_check_on_two_workers_equals_one_process(cert, tampered, cluster):
         ex.close()
 
 
+def _mixed(cert):
+    """Reasons from several claim kinds at once: a remainder claim that fails (models.py) with
+    a cover that fails, and with a weights section that is malformed."""
+    bad = copy.deepcopy(cert)
+    bad["barrier"]["dynamics_models"][0]["f0_remainder"] = ["0", "0"]
+    nodes = bad["weights"]["boxes"][0]["cover"]["nodes"]
+    nodes[next(k for k, node in enumerate(nodes) if node == ["l", "cond"])] = ["l", "B<0"]
+    worse = copy.deepcopy(bad)
+    worse["weights"]["mass_lower_bound"] = "-1"
+    return bad, worse
+
+
+def test_claims_checked_beside_the_cluster_give_the_reasons_of_one_process(cert, cluster):
+    """On a cluster the cover's leaves start before the remainder and SOS claims are checked
+    here (verdict.begin_weights): the reasons, their order and the other fields are still those
+    of one process, with and without a malformed weights section."""
+    ex = Executor(scheduler=cluster.scheduler_address)
+    ex.ready.wait()
+    try:
+        for doc in _mixed(cert):
+            one = check_certificate(doc, str(SYSTEM))
+            two = check_certificate(doc, str(SYSTEM), executor=ex)
+            assert _dump(two) == _dump(one)
+            assert one["verdict"] == "REJECT" and "dynamics_models[0]" in one["reasons"][0], one["reasons"]
+            assert len(one["reasons"]) == 2 and ("fails" in one["reasons"][1] or "< 0" in one["reasons"][1])
+    finally:
+        ex.close()
+
+
+def _nap(shared, chunk):
+    import time
+    time.sleep(shared)
+    return chunk
+
+
+def test_a_map_begun_early_is_the_map_and_stops_when_given_up(cluster):
+    """Executor.map_async: the result of map on a cluster; given up (stop), it hands out no
+    further chunk; in one process it computes at result(), not before."""
+    ex = Executor(scheduler=cluster.scheduler_address)
+    ex.ready.wait()
+    try:
+        big = list(range(40))
+        assert ex.map_async(_square, 3, big).result() == [3 * c * c for c in big]
+        before = dict(ex.computed)
+        ex.map_async(_nap, 0.05, list(range(400))).stop()
+        done = ex.computed["here"] + ex.computed["cluster"] - before["here"] - before["cluster"]
+        assert done < 400, done
+    finally:
+        ex.close()
+    alone, calls = Executor(1), []
+    pending = alone.map_async(lambda s, c: calls.append(c) or c, None, [1, 2])
+    assert calls == [] and pending.result() == [1, 2] and calls == [1, 2]
+
+
 def test_cover_on_two_workers_equals_one_process(cert, cluster, monkeypatch):
     """The generator's cover handed out as groups of 8 subtrees from the first level of 64
     boxes, on the cluster: the same nodes and level points as in one process with the same

@@ -19,6 +19,7 @@ here, so a small job never imports dask."""
 import importlib.util
 import multiprocessing
 import os
+import pickle
 import threading
 
 START_WAIT = 60.0  # seconds map waits for the cluster to start before computing here
@@ -100,10 +101,25 @@ class Executor:
         finally:
             self.ready.set()
 
-    def map(self, fn, shared, chunks: list, progress=None) -> list:
-        """[fn(shared, c) for c in chunks]; progress(chunks done, chunks) after each chunk."""
+    def _alone(self, n: int) -> bool:
+        return not self.parallel or n == 0 or (self.lazy and not self.starting and n < MIN_CHUNKS)
+
+    def map_async(self, fn, shared, chunks: list, progress=None) -> "Pending":
+        """map(...) begun now: on a cluster, in a background thread of this process, which
+        meanwhile does other work (the checker: the remainder and SOS claims while the cluster
+        checks the leaves); in this process alone, at result(), so the work is done in the order
+        of a plain map. Pending.result() is map's list; Pending.stop() gives the map up."""
+        return Pending(self, fn, shared, chunks, progress, not self._alone(len(chunks)))
+
+    def map(self, fn, shared, chunks: list, progress=None, stop=None, handed=None) -> list | None:
+        """[fn(shared, c) for c in chunks]; progress(chunks done, chunks) after each chunk. With
+        stop (a threading.Event) set, the map ends early and returns None (no chunk is handed out
+        after it). handed (an Event), if given, is set once the first chunks are on the cluster
+        (or this process computes them)."""
         n, results = len(chunks), {}
-        if not self.parallel or n == 0 or (self.lazy and not self.starting and n < MIN_CHUNKS):
+        handed_out = handed.set if handed is not None else (lambda: None)
+        if self._alone(n):
+            handed_out()
             for i, c in enumerate(chunks):
                 results[i] = fn(shared, c)
                 if progress is not None:
@@ -115,6 +131,15 @@ class Executor:
         self.ready.wait(START_WAIT)
         run = _Run(self, fn, shared, chunks)
         while len(run.results) < n:
+            if stop is not None and stop.is_set():
+                with run.lock:
+                    run.front, running = run.back + 1, list(run.running)   # nothing more is submitted
+                try:
+                    if running and self.client is not None:
+                        self.client.cancel(running)
+                except Exception:
+                    pass
+                return None
             run.start_cluster()
             with run.lock:   # this process computes only until the cluster runs (and what it gave up)
                 alone = not run.started or self.client is None
@@ -122,6 +147,7 @@ class Executor:
                 if take is not None:
                     run.back -= 1
                 redo, run.failed = run.failed, []
+            handed_out()
             for i in redo + ([] if take is None else [take]):   # chunks dask gave up on, then ours
                 r = self._here(fn, shared, chunks[i])
                 with run.lock:
@@ -154,6 +180,43 @@ class Executor:
                 pass
 
 
+class Pending:
+    """A map begun by Executor.map_async."""
+
+    def __init__(self, ex: Executor, fn, shared, chunks: list, progress, background: bool):
+        self.call = lambda stop=None, handed=None: ex.map(fn, shared, chunks, progress, stop, handed)
+        self.flag, self.handed, self.out, self.thread = threading.Event(), threading.Event(), None, None
+        if background:
+            self.thread = threading.Thread(target=self._run, daemon=True)
+            self.thread.start()
+            # the cluster's start and the hand-out need this process's GIL: work done here
+            # meanwhile starved them (the bicycle's first leaves began 3.4 s late), so wait
+            self.handed.wait(START_WAIT + 30)
+
+    def _run(self) -> None:
+        try:
+            self.out = (True, self.call(self.flag, self.handed))
+        except BaseException as exc:  # re-raised by result(), in the caller's thread
+            self.out = (False, exc)
+        finally:
+            self.handed.set()
+
+    def result(self) -> list:
+        if self.thread is None:
+            return self.call()
+        self.thread.join()
+        ok, value = self.out
+        if not ok:
+            raise value
+        return value
+
+    def stop(self) -> None:
+        """Give the map up (its result is not wanted): no further chunk is handed out."""
+        self.flag.set()
+        if self.thread is not None:
+            self.thread.join()
+
+
 class _Run:
     """One map on the cluster: chunks [0, front) went to the cluster (a finished chunk's callback
     submits the next, so the workers never wait for this process), [back + 1, n) were taken
@@ -173,8 +236,11 @@ class _Run:
         try:
             if not _same(ex.scattered[0], self.shared):
                 ex.scattered = self.shared, ex.client.scatter(self.shared, broadcast=True, hash=False)
-            # the chunks go to every worker once (not through the scheduler with each task)
-            self.sent = ex.client.scatter(_Sealed(self.chunks), broadcast=True, hash=False)
+            # the chunks go to every worker once (not through the scheduler with each task),
+            # each pickled here on its own: a worker unpickles only the chunks it computes (dask's
+            # own serialization of the chunks as one object took 1 s of the bicycle's check)
+            self.sent = ex.client.scatter(_Sealed([pickle.dumps(c, protocol=5) for c in self.chunks]),
+                                          broadcast=True, hash=False)
             self.submit()
         except Exception:  # the cluster is gone: this process computes the rest
             ex.client = None
@@ -208,7 +274,7 @@ class _Run:
 
 
 class _Sealed:
-    """The chunks as one object for dask: dask walks every list and tuple of a task's
+    """The pickled chunks as one object for dask: dask walks every list and tuple of a task's
     arguments looking for futures (chesi_4d's check: 10 s of this process's time on 46,757
     leaves), and the scheduler unpickled every task's chunk on its way to a worker."""
 
@@ -217,7 +283,7 @@ class _Sealed:
 
 
 def _call(fn, shared, sealed: _Sealed, i: int):
-    return fn(shared, sealed.value[i])
+    return fn(shared, pickle.loads(sealed.value[i]))
 
 
 def _same(a, b) -> bool:

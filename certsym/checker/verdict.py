@@ -36,40 +36,69 @@ def check_weights(cert, P: problem.Problem, reasons: list, info: dict, work: Wor
                   progress=None, executor=None) -> None:
     """Phase 2: network (and NPZ), weight boxes, one cover per box (its leaves in fixed chunks,
     run by the executor, distributed.py, or here), the Gaussian mass."""
-    w = dct(cert["weights"], "weights", ("target", "network", "bayes_index", "boxes", "mass_lower_bound"))
-    boxes = lst(w["boxes"], "weights.boxes")
-    first = boxes[0] if boxes and isinstance(boxes[0], dict) else {}
-    info["box_radius"] = next((first[k] for k in ("radius", "inner_radius") if isinstance(first.get(k), str)), None)
-    info["box_kind"] = next((k for k in ("radius", "inner_radius") if isinstance(first.get(k), str)), None)
-    target = w["target"]
-    if target not in ("state-wise", "tube"):
-        raise Malformed(f"weights.target: expected 'state-wise' or 'tube', got {target!r:.80}")
-    N = parse_network(w["network"], P.S.n)
-    check_bayes_index(N, w["bayes_index"], "weights.bayes_index")
-    if npz is not None:
-        check_npz(N, npz, reasons)
-    parsed = parse_boxes(N, boxes, reasons, work)
-    claim = rat(w["mass_lower_bound"], "weights.mass_lower_bound")
-    if claim < 0:
-        raise Malformed(f"weights.mass_lower_bound {claim} < 0")
-    if P.bbox is None:
-        raise Malformed("weights: the cover needs the Lie bounding box, and this domain has none")
-    tests = LeafTests(P, N, target)
-    total = count_leaves(boxes)   # every limit before the first leaf test
-    work.spend("cover", total * tests.ops, f"weights: {total} cover leaves")
-    covers = [cover_chunks(P, N, tests, b, boxes[b], lo, hi) for b, (lo, hi) in enumerate(parsed)]
-    chunks = [c for _, cs in covers for c in cs]
-    sizes = [len(c[2]) for c in chunks]
-    tick = None if progress is None else (lambda done, n: progress(sum(sizes[:done]), total, "weights: cover"))
-    answers = (executor or Executor()).map(check_chunk, tests, chunks, tick)
-    for b, (leaves, cs) in enumerate(covers):
-        reasons += cover_reasons(b, leaves, cs, answers[:len(cs)])
-        answers = answers[len(cs):]
-    bound = mass_lower(N, parsed)
-    info["mass_recomputed"] = decimal_down(bound)
-    if claim > 0 and claim > bound:
-        reasons.append(f"weights.mass_lower_bound {claim} exceeds the recomputed lower bound {decimal_down(bound)}")
-    info["mass_claim"] = w["mass_lower_bound"]
+    begin_weights(cert, P, info, work, npz, progress, executor).finish(reasons)
+
+
+class begin_weights:
+    """check_weights in two steps: everything up to the cover's chunks now, and the map of the
+    leaf tests begun (on a cluster it runs while this process checks other claims); finish()
+    waits for it and gives what one step gives: info's fields, the reasons in the same order,
+    or the same exception (raised there, not here)."""
+
+    def __init__(self, cert, P: problem.Problem, info: dict, work: Work, npz: bytes | None = None,
+                 progress=None, executor=None):
+        self.reasons, self.info, self.updates, self.error, self.pending = [], info, {}, None, None
+        try:
+            self._begin(cert, P, work, npz, progress, executor)
+        except Exception as exc:
+            self.error = exc
+
+    def _begin(self, cert, P, work, npz, progress, executor) -> None:
+        w = dct(cert["weights"], "weights", ("target", "network", "bayes_index", "boxes", "mass_lower_bound"))
+        boxes = lst(w["boxes"], "weights.boxes")
+        first = boxes[0] if boxes and isinstance(boxes[0], dict) else {}
+        self.updates["box_radius"] = next((first[k] for k in ("radius", "inner_radius") if isinstance(first.get(k), str)), None)
+        self.updates["box_kind"] = next((k for k in ("radius", "inner_radius") if isinstance(first.get(k), str)), None)
+        target = w["target"]
+        if target not in ("state-wise", "tube"):
+            raise Malformed(f"weights.target: expected 'state-wise' or 'tube', got {target!r:.80}")
+        self.N = N = parse_network(w["network"], P.S.n)
+        check_bayes_index(N, w["bayes_index"], "weights.bayes_index")
+        if npz is not None:
+            check_npz(N, npz, self.reasons)
+        self.parsed = parse_boxes(N, boxes, self.reasons, work)
+        self.claim, self.claim_text = rat(w["mass_lower_bound"], "weights.mass_lower_bound"), w["mass_lower_bound"]
+        if self.claim < 0:
+            raise Malformed(f"weights.mass_lower_bound {self.claim} < 0")
+        if P.bbox is None:
+            raise Malformed("weights: the cover needs the Lie bounding box, and this domain has none")
+        tests = LeafTests(P, N, target)
+        total = count_leaves(boxes)   # every limit before the first leaf test
+        work.spend("cover", total * tests.ops, f"weights: {total} cover leaves")
+        self.covers = [cover_chunks(P, N, tests, b, boxes[b], lo, hi) for b, (lo, hi) in enumerate(self.parsed)]
+        chunks = [c for _, cs in self.covers for c in cs]
+        sizes = [len(c[2]) for c in chunks]
+        tick = None if progress is None else (lambda done, n: progress(sum(sizes[:done]), total, "weights: cover"))
+        self.pending = (executor or Executor()).map_async(check_chunk, tests, chunks, tick)
+
+    def stop(self) -> None:
+        if self.pending is not None:
+            self.pending.stop()
+
+    def finish(self, reasons: list) -> None:
+        self.info.update(self.updates)
+        reasons += self.reasons
+        if self.error is not None:
+            raise self.error
+        answers = self.pending.result()
+        for b, (leaves, cs) in enumerate(self.covers):
+            reasons += cover_reasons(b, leaves, cs, answers[:len(cs)])
+            answers = answers[len(cs):]
+        bound = mass_lower(self.N, self.parsed)
+        self.info["mass_recomputed"] = decimal_down(bound)
+        if self.claim > 0 and self.claim > bound:
+            reasons.append(f"weights.mass_lower_bound {self.claim} exceeds the recomputed lower bound {decimal_down(bound)}")
+        self.info["mass_claim"] = self.claim_text
 
 
 def _header(cert, info: dict) -> None:
@@ -102,9 +131,20 @@ def _check(cert, system_path, reasons: list, info: dict, progress, executor) -> 
     npz = None if system_path is None else check_system_file(cert["barrier"]["system"], system_path, reasons)
     reasons += [r for key, raw, ex in P.regions
                 for r in contains_reasons(parse_region(raw, P.S.n, False, f"barrier.system.{key}"), ex, f"set {key}")]
-    reasons += check_models(P, work)
-    reasons += check_claims(P, cert["barrier"]["claims"], work)
-    if "weights" in cert:
+    # kernel: on a cluster the cover's leaves are checked while this process checks the claims
+    early = None
+    if "weights" in cert and executor is not None and executor.parallel:
+        early = begin_weights(cert, P, info, work, npz, progress, executor)
+    try:
+        reasons += check_models(P, work)
+        reasons += check_claims(P, cert["barrier"]["claims"], work)
+    except BaseException:
+        if early is not None:
+            early.stop()
+        raise
+    if early is not None:
+        early.finish(reasons)
+    elif "weights" in cert:
         check_weights(cert, P, reasons, info, work, npz, progress, executor)
 
 
