@@ -97,6 +97,41 @@ def test_interval_poly_encloses_mpmath():
             assert plo[k] <= ref.a and phi[k] >= ref.b
 
 
+def _term_by_term(f, lo, hi):
+    """IntervalPoly's rule written out: per term (c * X_i^a_i ...) in order, terms added in order."""
+    N = lo.shape[0]
+    acc = (np.zeros(N), np.zeros(N))
+    for e, cl, ch in zip(f.exps, f.clo, f.chi):
+        term = (np.full(N, cl), np.full(N, ch))
+        for i, k in enumerate(e):
+            if k:
+                term = intervals.imul(term, intervals.ipow((lo[:, i], hi[:, i]), k))
+        acc = intervals.iadd(acc, term)
+    return acc
+
+
+def test_interval_poly_on_shared_powers_is_the_term_by_term_rule_bit_for_bit():
+    """The generator's polynomials computed together on one Powers table (each power once, the
+    terms' products as one array) give the values of the term-by-term rule exactly, and a
+    polynomial asked twice on the same table gives the same object."""
+    n, rng = 3, np.random.default_rng(11)
+    ctx = P.context(n)
+    polys = [ctx.from_dict({(2, 0, 1): P.fmpq_of(Fraction(-1, 3)), (0, 3, 0): 7, (0, 0, 0): 1}),
+             ctx.from_dict({(4, 1, 0): P.fmpq_of(Fraction(5, 7)), (0, 0, 2): -2, (1, 1, 1): 3}),
+             ctx.from_dict({(0, 0, 0): P.fmpq_of(Fraction(1, 10))}), ctx.from_dict({})]
+    lo = rng.uniform(-2, 1, size=(50, n))
+    hi = lo + rng.uniform(0, 1, size=(50, n))
+    lo[0], hi[0] = [-np.inf, 0, 1], [1, np.inf, 2]     # unbounded and point-like boxes too
+    lo[1] = hi[1]
+    X = intervals.Powers(lo, hi)
+    for poly in polys:
+        f = intervals.IntervalPoly(poly)
+        got, want = f(lo, hi, X), _term_by_term(f, lo, hi)
+        assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(got, want))
+        assert f(lo, hi, X) is got
+        assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(f(lo, hi), want))
+
+
 def test_outward_rounding_of_sums_is_needed_and_done():
     a = (np.array([0.1]), np.array([0.1]))
     b = (np.array([0.2]), np.array([0.2]))

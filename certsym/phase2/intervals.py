@@ -118,23 +118,54 @@ def midpoints(lo, hi):
     return np.minimum(np.maximum(lo + (hi - lo) / 2, lo), hi)
 
 
+class Powers:
+    """The boxes [lo, hi] with the power ranges ipow(X_i, k) and the polynomial values computed
+    on them, each once (the leaf tests evaluate some 65 polynomials of few distinct powers on
+    the same boxes)."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray):
+        self.lo, self.hi, self.table, self.values = lo, hi, {}, {}
+
+    def power(self, i: int, k: int):
+        got = self.table.get((i, k))
+        if got is None:
+            got = self.table[(i, k)] = ipow((self.lo[:, i], self.hi[:, i]), k)
+        return got
+
+
 class IntervalPoly:
     """Natural interval extension of sum_alpha c_alpha prod_i X_i^alpha_i, terms in the
-    certificate's order (sorted exponent vectors), coefficients enclosed outward."""
+    certificate's order (sorted exponent vectors), coefficients enclosed outward: each term is
+    ((c_lo, c_hi) * X_1^a_1) * X_2^a_2 ..., over the variables with a_i > 0 in order, and the
+    terms are added in order, every operation rounded outward; the products of all terms are
+    computed together (the same operations on a terms x boxes array)."""
 
     def __init__(self, poly):
         terms = sorted((tuple(int(v) for v in e), c) for e, c in poly.to_dict().items())
         self.exps = [e for e, _ in terms]
         self.clo = [float_down(Fraction(int(c.p), int(c.q))) for _, c in terms]
         self.chi = [float_up(Fraction(int(c.p), int(c.q))) for _, c in terms]
+        E = np.array(self.exps, np.int64).reshape(len(terms), -1) if terms else np.zeros((0, 0), np.int64)
+        # per variable: the rows of the terms with each exponent k > 0
+        self.factors = [(i, [(k, np.flatnonzero(E[:, i] == k)) for k in np.unique(E[:, i]) if k])
+                        for i in range(E.shape[1]) if E[:, i].any()]
+        self.rows = [np.flatnonzero(E[:, i] > 0) for i, _ in self.factors]
+        self.c = (np.array(self.clo)[:, None], np.array(self.chi)[:, None])
 
-    def __call__(self, lo: np.ndarray, hi: np.ndarray):
-        N = lo.shape[0]
+    def __call__(self, lo: np.ndarray, hi: np.ndarray, powers: Powers | None = None):
+        pw = Powers(lo, hi) if powers is None else powers
+        got = pw.values.get(id(self))
+        if got is not None and got[0] is self:   # the entry holds self: its id is not reused
+            return got[1]
+        N, T = lo.shape[0], len(self.exps)
+        tlo, thi = np.repeat(self.c[0], N, 1), np.repeat(self.c[1], N, 1)
+        for (i, by_k), rows in zip(self.factors, self.rows):
+            plo, phi = np.empty((T, N)), np.empty((T, N))
+            for k, at in by_k:
+                plo[at], phi[at] = pw.power(i, k)
+            tlo[rows], thi[rows] = imul((tlo[rows], thi[rows]), (plo[rows], phi[rows]))
         acc = (np.zeros(N), np.zeros(N))
-        for e, cl, ch in zip(self.exps, self.clo, self.chi):
-            term = (np.full(N, cl), np.full(N, ch))
-            for i, k in enumerate(e):
-                if k:
-                    term = imul(term, ipow((lo[:, i], hi[:, i]), k))
-            acc = iadd(acc, term)
+        for t in range(T):
+            acc = iadd(acc, (tlo[t], thi[t]))
+        pw.values[id(self)] = (self, acc)
         return acc

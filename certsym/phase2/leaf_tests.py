@@ -21,7 +21,7 @@ from fractions import Fraction
 import numpy as np
 
 from certsym.errors import CertsymError
-from certsym.phase2.intervals import IntervalPoly, down, float_down, float_up, iadd, imul, midpoints, up
+from certsym.phase2.intervals import IntervalPoly, Powers, down, float_down, float_up, iadd, imul, midpoints, up
 from certsym.phase2.network_bounds import WeightBox, network_jacobian, network_range
 from certsym.poly import polynomial as P
 
@@ -55,25 +55,28 @@ class LeafTests:
         self.target = target
         self.n = n
 
-    def B_range(self, lo, hi):
+    def B_range(self, lo, hi, X: Powers | None = None):
         """B over the boxes: the natural extension intersected with the mean-value form
-        B(c) + sum_k dB/dx_k(X) (X_k - c_k) at the midpoints c (docs/CERTIFICATE.md)."""
-        Blo, Bhi = self.B(lo, hi)
+        B(c) + sum_k dB/dx_k(X) (X_k - c_k) at the midpoints c (docs/CERTIFICATE.md).
+        X: the boxes' Powers (their values are shared by the tests on the same boxes)."""
+        X = Powers(lo, hi) if X is None else X
+        Blo, Bhi = self.B(lo, hi, X)
         c = midpoints(lo, hi)
         mv = self.B(c, c)
         for k in range(self.n):
-            mv = iadd(mv, imul(self.dB[k](lo, hi), (down(lo[:, k] - c[:, k]), up(hi[:, k] - c[:, k]))))
+            mv = iadd(mv, imul(self.dB[k](lo, hi, X), (down(lo[:, k] - c[:, k]), up(hi[:, k] - c[:, k]))))
         return np.maximum(Blo, mv[0]), np.minimum(Bhi, mv[1])
 
-    def affine_parts(self, lo, hi):
+    def affine_parts(self, lo, hi, X: Powers | None = None):
         """a = sum_i dB_i * (F0_i + R0_i), b = sum_i dB_i * (F1_i + R1_i) as intervals."""
+        X = Powers(lo, hi) if X is None else X
         N = lo.shape[0]
         a = (np.zeros(N), np.zeros(N))
         b = (np.zeros(N), np.zeros(N))
         for i in range(self.n):
-            d = self.dB[i](lo, hi)
-            f0 = iadd(self.F0[i](lo, hi), (np.full(N, self.R0[i][0]), np.full(N, self.R0[i][1])))
-            f1 = iadd(self.F1[i](lo, hi), (np.full(N, self.R1[i][0]), np.full(N, self.R1[i][1])))
+            d = self.dB[i](lo, hi, X)
+            f0 = iadd(self.F0[i](lo, hi, X), (np.full(N, self.R0[i][0]), np.full(N, self.R0[i][1])))
+            f1 = iadd(self.F1[i](lo, hi, X), (np.full(N, self.R1[i][0]), np.full(N, self.R1[i][1])))
             a = iadd(a, imul(d, f0))
             b = iadd(b, imul(d, f1))
         return a, b
@@ -84,22 +87,23 @@ class LeafTests:
         G_k = da/dx_k + db/dx_k U + b J_k, da/dx_k = sum_i (d2B/dx_i dx_k (F0_i + R0_i) +
         dB/dx_i dF0_i/dx_k), db/dx_k likewise with F1, R1 (docs/CERTIFICATE.md)."""
         N = lo.shape[0]
+        X = Powers(lo, hi)
         c = midpoints(lo, hi)
         ac, bc = self.affine_parts(c, c)
         g = iadd(ac, imul(bc, network_range(bnn, W, c, c)))
         J = network_jacobian(bnn, W, lo, hi)
-        D = [self.dB[i](lo, hi) for i in range(self.n)]
-        F0 = [iadd(self.F0[i](lo, hi), (np.full(N, self.R0[i][0]), np.full(N, self.R0[i][1])))
+        D = [self.dB[i](lo, hi, X) for i in range(self.n)]
+        F0 = [iadd(self.F0[i](lo, hi, X), (np.full(N, self.R0[i][0]), np.full(N, self.R0[i][1])))
               for i in range(self.n)]
-        F1 = [iadd(self.F1[i](lo, hi), (np.full(N, self.R1[i][0]), np.full(N, self.R1[i][1])))
+        F1 = [iadd(self.F1[i](lo, hi, X), (np.full(N, self.R1[i][0]), np.full(N, self.R1[i][1])))
               for i in range(self.n)]
         for k in range(self.n):
             da = (np.zeros(N), np.zeros(N))
             db = (np.zeros(N), np.zeros(N))
             for i in range(self.n):
-                Hik = self.ddB[i][k](lo, hi)
-                da = iadd(da, iadd(imul(Hik, F0[i]), imul(D[i], self.dF0[i][k](lo, hi))))
-                db = iadd(db, iadd(imul(Hik, F1[i]), imul(D[i], self.dF1[i][k](lo, hi))))
+                Hik = self.ddB[i][k](lo, hi, X)
+                da = iadd(da, iadd(imul(Hik, F0[i]), imul(D[i], self.dF0[i][k](lo, hi, X))))
+                db = iadd(db, iadd(imul(Hik, F1[i]), imul(D[i], self.dF1[i][k](lo, hi, X))))
             G = iadd(iadd(da, imul(db, (ulo, uhi))), imul((blo, bhi), J[k]))
             g = iadd(g, imul(G, (down(lo[:, k] - c[:, k]), up(hi[:, k] - c[:, k]))))
         return g[0]
@@ -111,12 +115,16 @@ class LeafTests:
         Blo, Bhi = self.B_range(lo, hi)
         code[Blo > SAFETY] = 1
         code[(code == 0) & (Bhi < -SAFETY)] = 2
+        L = None   # the Powers of the boxes still open, shared by the Lie inequalities
         for j, g in enumerate(self.lie):
             open_ = code == 0
             if not open_.any():
                 break
-            _, ghi = g(lo[open_], hi[open_])
-            idx = np.flatnonzero(open_)[ghi < -SAFETY]
+            if L is None:
+                L = (open_, Powers(lo[open_], hi[open_]))
+            keep = open_[L[0]]   # the boxes of L still open (values are per box: the same on a subset)
+            _, ghi = g(L[1].lo, L[1].hi, L[1])
+            idx = np.flatnonzero(L[0])[keep & (ghi < -SAFETY)]
             code[idx] = 10 + j
         open_ = np.flatnonzero(code == 0)
         if open_.size:
