@@ -113,6 +113,31 @@ def test_claims_checked_beside_the_cluster_give_the_reasons_of_one_process(cert,
         ex.close()
 
 
+def test_a_claim_that_stops_the_check_stops_the_cluster_s_leaves(cert, cluster, monkeypatch):
+    """A remainder claim over the checker's budget (Malformed) while the cluster checks the
+    leaves: the same verdict as in one process (the weights are never reported), and the map
+    begun for the leaves is given up."""
+    from certsym.checker import verdict
+    from certsym.checker.values import Malformed
+
+    def over_budget(P, work):
+        raise Malformed("dynamics_models[0]: over the checker's limit")
+    monkeypatch.setattr(verdict, "check_models", over_budget)
+    stopped = []
+    real_stop = verdict.begin_weights.stop
+    monkeypatch.setattr(verdict.begin_weights, "stop", lambda self: stopped.append(1) or real_stop(self))
+    ex = Executor(scheduler=cluster.scheduler_address)
+    ex.ready.wait()
+    try:
+        one = check_certificate(cert, str(SYSTEM))
+        two = check_certificate(cert, str(SYSTEM), executor=ex)
+    finally:
+        ex.close()
+    assert _dump(two) == _dump(one)
+    assert one["reasons"] == ["dynamics_models[0]: over the checker's limit"] and one["box_radius"] is None
+    assert stopped == [1]
+
+
 def _nap(shared, chunk):
     import time
     time.sleep(shared)
