@@ -98,7 +98,7 @@ def _mixed(cert):
 
 def test_claims_checked_beside_the_cluster_give_the_reasons_of_one_process(cert, cluster):
     """On a cluster the cover's leaves start before the remainder and SOS claims are checked
-    here (verdict.begin_weights): the reasons, their order and the other fields are still those
+    here (verdict.WeightsCheck): the reasons, their order and the other fields are still those
     of one process, with and without a malformed weights section."""
     ex = Executor(scheduler=cluster.scheduler_address)
     ex.ready.wait()
@@ -124,8 +124,8 @@ def test_a_claim_that_stops_the_check_stops_the_cluster_s_leaves(cert, cluster, 
         raise Malformed("dynamics_models[0]: over the checker's limit")
     monkeypatch.setattr(verdict, "check_models", over_budget)
     stopped = []
-    real_stop = verdict.begin_weights.stop
-    monkeypatch.setattr(verdict.begin_weights, "stop", lambda self: stopped.append(1) or real_stop(self))
+    real_stop = verdict.WeightsCheck.stop
+    monkeypatch.setattr(verdict.WeightsCheck, "stop", lambda self: stopped.append(1) or real_stop(self))
     ex = Executor(scheduler=cluster.scheduler_address)
     ex.ready.wait()
     try:

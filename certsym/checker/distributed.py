@@ -190,7 +190,8 @@ class Pending:
             self.thread = threading.Thread(target=self._run, daemon=True)
             self.thread.start()
             # the cluster's start and the hand-out need this process's GIL: work done here
-            # meanwhile starved them (the bicycle's first leaves began 3.4 s late), so wait
+            # meanwhile starved them (the bicycle's first leaves began 4.7 s after the start
+            # instead of 1.7 s), so wait
             self.handed.wait(START_WAIT + 30)
 
     def _run(self) -> None:

@@ -36,10 +36,10 @@ def check_weights(cert, P: problem.Problem, reasons: list, info: dict, work: Wor
                   progress=None, executor=None) -> None:
     """Phase 2: network (and NPZ), weight boxes, one cover per box (its leaves in fixed chunks,
     run by the executor, distributed.py, or here), the Gaussian mass."""
-    begin_weights(cert, P, info, work, npz, progress, executor).finish(reasons)
+    WeightsCheck(cert, P, info, work, npz, progress, executor).finish(reasons)
 
 
-class begin_weights:
+class WeightsCheck:
     """check_weights in two steps: everything up to the cover's chunks now, and the map of the
     leaf tests begun (on a cluster it runs while this process checks other claims); finish()
     waits for it and gives what one step gives: info's fields, the reasons in the same order,
@@ -134,7 +134,7 @@ def _check(cert, system_path, reasons: list, info: dict, progress, executor) -> 
     # kernel: on a cluster the cover's leaves are checked while this process checks the claims
     early = None
     if "weights" in cert and executor is not None and executor.parallel:
-        early = begin_weights(cert, P, info, work, npz, progress, executor)
+        early = WeightsCheck(cert, P, info, work, npz, progress, executor)
     try:
         reasons += check_models(P, work)
         reasons += check_claims(P, cert["barrier"]["claims"], work)

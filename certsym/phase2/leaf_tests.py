@@ -112,20 +112,16 @@ class LeafTests:
         """Reason code per box: 0 open, 1 'B>0', 2 'B<0', 3 'cond'/'tube', 10+j 'out:j'."""
         N = lo.shape[0]
         code = np.zeros(N, np.int64)
-        Blo, Bhi = self.B_range(lo, hi)
+        X = Powers(lo, hi)     # B, its gradient and the Lie inequalities share the powers
+        Blo, Bhi = self.B_range(lo, hi, X)
         code[Blo > SAFETY] = 1
         code[(code == 0) & (Bhi < -SAFETY)] = 2
-        L = None   # the Powers of the boxes still open, shared by the Lie inequalities
         for j, g in enumerate(self.lie):
             open_ = code == 0
             if not open_.any():
                 break
-            if L is None:
-                L = (open_, Powers(lo[open_], hi[open_]))
-            keep = open_[L[0]]   # the boxes of L still open (values are per box: the same on a subset)
-            _, ghi = g(L[1].lo, L[1].hi, L[1])
-            idx = np.flatnonzero(L[0])[keep & (ghi < -SAFETY)]
-            code[idx] = 10 + j
+            _, ghi = g(lo, hi, X)   # per box: the values on the open boxes are theirs alone
+            code[open_ & (ghi < -SAFETY)] = 10 + j
         open_ = np.flatnonzero(code == 0)
         if open_.size:
             l, h = lo[open_], hi[open_]

@@ -2,7 +2,8 @@
 band-LP homotopy, set claims, phase 2 and checker; the result is checked like any other).
 
 Why a seed: on the segment x2 = 0, x1 in [-1.2, -0.4] the dynamics are f = (0.05 u, 0.2 u), and
-for r >= 0.62 the network's range over W(r) contains u = 0 at every point of it except
+for r >= 0.62 the network's range over W(r) contains u = 0 at every point of it (float, 8,001
+points: evidence for the search, not a proof) except
 x1 in (-0.49, -0.4) (0.65: (-0.451, -0.4); 0.689: none, README "unstable_lds_all"). The zero
 set of any B must cross that segment where u's range excludes 0, so for r > 0.6 it must pass
 within 0.09 of Theta's edge. The generator's homotopy starts from the mean network's LP
