@@ -20,12 +20,14 @@ from dataclasses import dataclass, replace
 from fractions import Fraction
 from pathlib import Path
 
+import sympy as sp
+
 from certsym import checker, deadline, executor, progress
 from certsym.checker.network import decimal_down, mass_text
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.io.controller import BNN
-from certsym.io.system import System, load_system
+from certsym.io.system import System, load_system, parse_expression
 from certsym.phase2.section import certify_weights, extend_weights
 from certsym.routes import network_route
 from certsym.routes.sos_route import certify_barrier
@@ -56,6 +58,7 @@ class Options:
     network_time: float | None = 180.0  # the network route's phase 1, seconds
     improve_time: float | None = 220.0  # the network route's radius homotopy (all degrees), seconds
     time_limit: float | None = 600.0    # the whole run (both routes, the union, the check), seconds
+    seed_barrier: str | None = None     # network route: the homotopy starts from this B(x) (seed_barrier())
     end: float | None = None            # set by both(): the time.time() by which the routes end
 
     def with_changes(self, **changes) -> "Options":
@@ -112,14 +115,40 @@ def weights(cert: dict, system: System, bnn: BNN, opts: Options, log=log_stderr)
     return extend(cert, system, bnn, opts, log)
 
 
+def seed_barrier(system: System, opts: Options):
+    """opts.seed_barrier as a SymPy polynomial in the states (None without one), read as the
+    system file's expressions are, or a CertsymError: not for the sos route, not a polynomial
+    in the states, a constant, or of degree over the network route's deg B. A hint, not a
+    claim: the homotopy changes it, and the certificate proves what it ends with."""
+    if opts.seed_barrier is None:
+        return None
+    where = "--seed-barrier"
+    if opts.route == "sos":
+        raise CertsymError(f"{where}: a start for the network route's homotopy; --route sos does not use one")
+    expr = parse_expression(opts.seed_barrier, {str(x): x for x in system.xs}, where)
+    deg = opts.deg_b if opts.deg_b is not None else 4
+    if not expr.free_symbols <= set(system.xs) or not expr.is_polynomial(*system.xs):
+        raise CertsymError(f"{where}: expected a polynomial in the states {', '.join(map(str, system.xs))}, "
+                           f"got {opts.seed_barrier!r}")
+    if not expr.free_symbols:
+        raise CertsymError(f"{where}: {opts.seed_barrier!r} is a constant")
+    degree = sp.Poly(expr, *system.xs).total_degree()
+    if degree > deg:
+        raise CertsymError(f"{where}: degree {degree}, over the network route's deg B = {deg} (--deg-b)")
+    return expr
+
+
 def _network(system: System, bnn: BNN, opts: Options, log, beat=None) -> dict:
     deg = opts.deg_b if opts.deg_b is not None else 4
     log(f"certsym generate {system.name}: network route, deg B = {deg}")
-    return network_route.certify(system, bnn, deg_B=deg, taylor_degree=opts.taylor_degree,
+    cert = network_route.certify(system, bnn, deg_B=deg, taylor_degree=opts.taylor_degree,
                                  seed=opts.seed, log=log, max_boxes=opts.max_boxes,
                                  time_budget=opts.network_time, improve_budget=opts.improve_time,
                                  phase2_time=opts.phase2_time, keep_uniform=opts.keep_uniform,
-                                 end=opts.end)
+                                 end=opts.end, seed_barrier=seed_barrier(system, opts))
+    if opts.seed_barrier is not None:
+        cert["meta"]["seed_barrier"] = opts.seed_barrier
+    return cert
 
 
 def _sos(system: System, bnn: BNN, opts: Options, log, beat=None) -> dict:
@@ -171,6 +200,7 @@ def both(system: System, bnn: BNN, opts: Options, log=log_stderr, started: float
         raise CertsymError(f"unknown route {opts.route!r} ({', '.join(ROUTES)})")
     if opts.time_limit is not None and not opts.time_limit > 0:
         raise CertsymError(f"--time-limit: expected seconds > 0, got {opts.time_limit}")
+    seed_barrier(system, opts)       # a bad --seed-barrier stops the run before any work
     started = time.time() if started is None else started
     end = None if opts.time_limit is None else started + (1 - CHECK_SHARE) * opts.time_limit
     results, failures = [], []

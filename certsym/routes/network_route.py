@@ -63,6 +63,33 @@ class Samples:
                                     / np.linalg.norm(d, axis=1, keepdims=True)])
         self.unsafe = self._unsafe_samples(rng, 400)
 
+    def add_initial_rim(self, per_edge: int = 161, cap: int = 8000) -> None:
+        """Theta's boundary, densely: a box's edges (per_edge points each, fewer when the
+        edges would give more than cap points), a ball's sphere (cap points). A barrier whose
+        zero set passes close to Theta needs them: between sparse samples B may dip below 0
+        on Theta, and the exact initial-set claim then fails (unstable_lds_all, session 10)."""
+        region, n = self.system.initial, self.system.n
+        rng = np.random.default_rng(1)
+        if region.kind == "box":
+            box = [(float(a), float(b)) for a, b in region.box]
+            edges = [(i, rest) for i in range(n)
+                     for rest in itertools.product(*[box[j] for j in range(n) if j != i])]
+            k = max(3, min(per_edge, cap // max(len(edges), 1)))
+            rim = []
+            for i, rest in edges:
+                E = np.empty((k, n))
+                E[:, [j for j in range(n) if j != i]] = rest
+                E[:, i] = np.linspace(box[i][0], box[i][1], k)
+                rim.append(E)
+            rim = np.vstack(rim)
+        elif region.kind == "ball":
+            c = np.array([float(v) for v in region.center])
+            d = rng.normal(size=(cap, n))
+            rim = c + float(region.radius) * d / np.linalg.norm(d, axis=1, keepdims=True)
+        else:
+            return
+        self.theta = np.vstack([self.theta, rim])
+
     def _in_lie(self, Xs):
         ok = np.ones(len(Xs), bool)
         for g in self.lie_tests:
@@ -236,6 +263,19 @@ class NetworkBarrierLP:
         return dict(zip(self.basis, res.x[:nb])), float(res.x[-1])
 
 
+def seed_in_y(system: System, expr: sp.Expr, deg_B: int) -> dict:
+    """A seed barrier given in x (a polynomial of degree <= deg_B, generator.seed_barrier) as the
+    LP's coefficients in y = (x - c)/s: {exponents: float}."""
+    center, scale = scaling(system)
+    ys = sp.symbols(f"y0:{system.n}")
+    sub = {x: sp.Rational(c.numerator, c.denominator) + sp.Rational(s.numerator, s.denominator) * y
+           for x, c, s, y in zip(system.xs, center, scale, ys)}
+    poly = sp.Poly(sp.expand(expr.xreplace(sub)), *ys)
+    if poly.total_degree() > deg_B:
+        raise CertsymError(f"the seed barrier has degree {poly.total_degree()}, over deg B = {deg_B}")
+    return {tuple(int(k) for k in e): float(c) for e, c in poly.terms()}
+
+
 def barrier_in_x(B_y: dict, center, scale, n: int):
     """Round the LP's B (y coordinates) to dyadics and map it to x exactly."""
     poly = P.context(n).from_dict({e: X.round_dyadic(c, 30) for e, c in B_y.items()
@@ -354,7 +394,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
             log=print, max_boxes: int = 200_000, time_budget: float | None = None,
             improve_budget: float | None = None, phase2_time: float | None = None,
             keep_uniform: bool = False, degrees=None, end: float | None = None,
-            r_max: float = 8.0, shape: bool = True):
+            r_max: float = 8.0, shape: bool = True, seed_barrier: sp.Expr | None = None):
     """The whole network route: a sampled LP for the mean network (search at r = 0), the
     radius homotopy by band LPs judged by the rigorous cover (band_lp) at each degree of
     `degrees` in turn, each continuing from the last verified B (default [deg_B, deg_B + 2]
@@ -364,7 +404,11 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     phase 2 from that radius up. Time limits in seconds: time_budget (the
     search), improve_budget (the homotopy, all degrees), phase2_time; end: a time.time()
     value that no stage starts after (each stage's budget is cut to it); r_max: the largest
-    radius the homotopy tries; shape: phase 2 also tries a shaped first box (certify_weights).
+    radius the homotopy tries; shape: phase 2 also tries a shaped first box (certify_weights);
+    seed_barrier: a polynomial in x of degree <= deg_B that replaces the mean network's LP
+    search as the homotopy's start (a hint like any other: it must verify at r = 0 after
+    counterexample rounds, and every claim is proved as usual), with Theta's boundary added
+    densely to the band LPs' samples (Samples.add_initial_rim).
 
     Returns the certificate dict (barrier with level_set "cover", and weights)."""
     t0 = time.time()
@@ -373,7 +417,11 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         stop = None if budget is None else time.time() + budget
         return end if stop is None else stop if end is None else min(stop, end)
 
-    candidates, _ = search(system, bnn, deg_B, log, seed=seed, steps=0, deadline=until(time_budget))
+    if seed_barrier is None:
+        candidates, _ = search(system, bnn, deg_B, log, seed=seed, steps=0, deadline=until(time_budget))
+    else:
+        log(f"  seed barrier {seed_barrier} (instead of the mean network's LP)")
+        candidates = [(0.0, None, seed_in_y(system, seed_barrier, deg_B))]
     degrees = degrees or ([deg_B, deg_B + 2] if system.n <= CONTINUE_UP_TO_N else [deg_B])
     homotopy_end = until(improve_budget)
     failures = []
@@ -383,6 +431,8 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
             if steps and homotopy_end is not None and time.time() > homotopy_end:
                 break
             stage = BandStage(system, bnn, deg, taylor_degree, seed, max_boxes, log, smooth=k > 0)
+            if seed_barrier is not None:
+                stage.lp.samples.add_initial_rim()
             progress.phase(f"network route: radius homotopy by band LPs, degree {deg}")
             found = band_lp.homotopy(stage.lp, stage.coefficients(B_ok), stage.verify, log, r_max=r_max,
                                      deadline=homotopy_end, seed=seed, r_start=r_ok,

@@ -25,6 +25,7 @@ from certsym.io.controller import BNN
 from certsym.io.system import load_system
 from certsym.phase2.network_bounds import network_range, weight_box
 
+OPTIONS_FILE = "bench_options.json"   # a benchmark's own generate options (Layout.options)
 README_BEGIN = "<!-- bench table begin -->"
 README_END = "<!-- bench table end -->"
 
@@ -69,6 +70,21 @@ class Layout:
                 return folder / f"{name}.toml"
         return self.examples / f"{name}.toml"
 
+    def options(self, name: str) -> list[str]:
+        """The benchmark's own `certsym generate` options: OPTIONS_FILE beside its system file
+        ({"options": {NAME: [arguments]}}; none without the file or the name), so that a
+        README row is made by the command it names."""
+        path = self.toml(name).parent / OPTIONS_FILE
+        if not path.is_file():
+            return []
+        try:
+            args = json.loads(path.read_text()).get("options", {}).get(name, [])
+        except (ValueError, AttributeError) as exc:
+            raise CertsymError(f"{path}: not a JSON object of options ({exc})") from None
+        if not (isinstance(args, list) and all(isinstance(a, str) for a in args)):
+            raise CertsymError(f"{path}: options of {name!r} must be a list of strings")
+        return args
+
     def names(self) -> list[str]:
         """The benchmarks in ORDER that exist, then every other system file, by name."""
         found = {p.stem for folder in (self.examples, self.examples / "benchmarks", self.examples / "variants")
@@ -93,10 +109,13 @@ def run_one(name: str, layout: Layout, extra: list[str], log) -> dict:
         return {"name": name, "title": name, "paper": {}, "status": "not certified", "reason": f"error: {exc}"}
     out = layout.out / f"{name}.json"
     t0 = time.time()
-    gen = subprocess.run([sys.executable, "-m", "certsym", "generate", str(toml), "-o", str(out), *extra],
+    own = layout.options(name)
+    gen = subprocess.run([sys.executable, "-m", "certsym", "generate", str(toml), "-o", str(out), *extra, *own],
                          capture_output=True, text=True)
     t_gen = time.time() - t0
     row = {"name": name, "title": system.title, "paper": system.paper, "time_generate_s": round(t_gen, 1)}
+    if own:
+        row["options"] = own
     if gen.returncode != 0:
         row["status"] = "not certified"
         row["reason"] = (gen.stderr.strip().splitlines() or ["?"])[-1]
@@ -178,7 +197,8 @@ def markdown(rows: list[dict], layout: Layout | None = None) -> str:
         first = r.get("mass_core")
         first = (f"{_mass(first)} (shaped)" if r.get("shaped") else "S") if first is not None else "-"
         lines.append(
-            f"| {r['title']} | {r['route']} | {r['deg_B']} | {_f(r['gamma'])} | "
+            f"| {r['title']} | {r['route']}{' (seeded)' if '--seed-barrier' in r.get('options', []) else ''} | "
+            f"{r['deg_B']} | {_f(r['gamma'])} | "
             f"{_g(r.get('uniform_r'))} / {_mass(r.get('uniform_mass'))} | {first} | "
             f"{r.get('boxes') or 1} / {_mass(r['mass'])} | {r_S} | {p.get('P_S', '-')} | "
             f"{p.get('P_SWB', '-')} | {lech} | {r.get('leaves', '-')} | "
@@ -215,6 +235,8 @@ def main(names: list[str], layout: Layout, extra: list[str], log=print, jobs: in
     unknown = [n for n in names if not layout.toml(n).exists()]
     if unknown:
         raise CertsymError(f"unknown benchmark(s) {', '.join(unknown)}: no such file in {layout.examples}")
+    for n in names:
+        layout.options(n)       # a malformed options file stops the run before any work
     with ThreadPoolExecutor(max(1, jobs)) as pool:
         futures = [pool.submit(run_one, n, layout, extra, log) for n in names]
         rows = [f.result() for f in tqdm(futures, desc="benchmarks", unit="system", disable=None)]
