@@ -45,7 +45,7 @@ def _log(*args) -> None:
 BARRIER_OPTIONS = ("deg_p", "deg_b", "fit", "taylor_degree", "seed", "deg_b_max", "search_time")
 CLUSTER_OPTIONS = ("workers", "scheduler")
 WEIGHTS_OPTIONS = ("target", "max_boxes", "weight_set", "union_time", "delta", "samples", "seed", "keep_uniform")
-GENERATE_OPTIONS = ("time_limit", "seed_barrier")
+GENERATE_OPTIONS = ("time_limit", "seed_barrier", "improve_time")
 
 
 def default_output(system_name: str) -> Path:
@@ -342,6 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--time-limit", type=_seconds, default=600.0, metavar="SECONDS",
                    help="bound of the whole run (default 600): every stage's budget is cut to what is left, "
                         "the best certificate found so far is checked and written, or exit 3 with the reason")
+    g.add_argument("--homotopy-time", dest="improve_time", type=_seconds, default=220.0, metavar="SECONDS",
+                   help="network route: seconds for the radius homotopy, all degrees of B (default 220; "
+                        "within --time-limit)")
     g.add_argument("--seed-barrier", default=None, metavar="EXPR",
                    help="network route: start the radius homotopy from this polynomial B(x) in the states "
                         "(degree <= deg B; B > 0 on Theta, B < 0 on X_u) instead of the mean network's LP, "
