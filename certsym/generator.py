@@ -135,6 +135,13 @@ def seed_barrier(system: System, opts: Options):
     degree = sp.Poly(expr, *system.xs).total_degree()
     if degree > deg:
         raise CertsymError(f"{where}: degree {degree}, over the network route's deg B = {deg} (--deg-b)")
+    box = system.initial.bounding_box()
+    if box is not None:
+        centre = {x: (lo + hi) / 2 for x, (lo, hi) in zip(system.xs, box)}
+        value = expr.xreplace({x: sp.Rational(c.numerator, c.denominator) for x, c in centre.items()})
+        if not value > 0:
+            raise CertsymError(f"{where}: {value} at the centre of Theta's box; a barrier is > 0 on Theta")
+        expr = sp.expand(expr / value)          # B = 1 there, as the band LPs normalize B
     return expr
 
 

@@ -43,7 +43,7 @@ def test_seed_in_y_is_the_seed_in_scaled_coordinates():
 
 @pytest.mark.parametrize("text, message", [
     ("x3 + 1", "unknown name"), ("sin(x1)", "polynomial"), ("1/x1", "polynomial"),
-    ("x1**6", "degree 6"), ("2", "constant"), ("(((", "cannot parse"), ("__import__('os')", "__import__"),
+    ("x1**6", "degree 6"), ("2", "constant"), ("x1**2 - 1", "centre of Theta"), ("(((", "cannot parse"), ("__import__('os')", "__import__"),
 ])
 def test_bad_seed_rejected_at_load(text, message):
     s = load_system(BENCH / "unstable_lds_all.toml")
@@ -103,3 +103,30 @@ def test_bench_passes_a_benchmarks_own_options(tmp_path):
     (ex / "benchmarks" / bench.OPTIONS_FILE).write_text("{")
     with pytest.raises(CertsymError, match="not a JSON"):
         bench.Layout.make(ex, tmp_path, tmp_path, no_readme=True).options("a")
+
+
+def test_nearest_stage_keeps_a_reference_that_meets_the_rows():
+    """The seeded homotopy's second stage: if B_ref meets every row with margin t it is the
+    answer (distance 0); otherwise the answer meets the rows with margin t, B = 1 at the
+    normalising point, and is no farther from B_ref than another B that does."""
+    from certsym.routes import band_lp
+    rng = np.random.default_rng(3)
+    nb, k = 6, 40
+    F = rng.normal(size=(k, nb))                    # rows F c >= t, as A_ub x <= 0: -F c + t <= 0
+    c0 = np.r_[1.0, rng.normal(size=nb - 1)]
+    F *= np.sign(F @ c0)[:, None]                   # c0 meets every row: the LP has a margin > 0
+    A = np.hstack([-F, np.ones((k, 1))])
+    Mc = np.zeros((1, nb)); Mc[0, 0] = 1.0
+    from scipy.optimize import linprog
+    res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A, b_ub=np.zeros(k), A_eq=np.hstack([Mc, [[0.0]]]), b_eq=[1.0],
+                  bounds=[(-100, 100)] * nb + [(None, 1.0)], method="highs")
+    assert res.status == 0 and res.x[-1] > 0
+    best, t = res.x[:nb], res.x[-1]
+    same = band_lp._nearest(A, Mc, nb, t / 2, 100.0, best)
+    assert np.allclose(same, best, atol=1e-8)
+    far = best + rng.normal(size=nb) * 5
+    far[0] = 1.0
+    assert np.min(F @ far) < t / 2                  # the reference fails some row
+    near = band_lp._nearest(A, Mc, nb, t / 2, 100.0, far)
+    assert np.min(F @ near) >= t / 2 - 1e-7 and abs(near[0] - 1) < 1e-9
+    assert np.abs(near - far).sum() <= np.abs(best - far).sum() + 1e-7

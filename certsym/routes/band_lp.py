@@ -11,7 +11,10 @@ sign(B_ref) * B >= w_sign * t on the samples outside the band (the zero set stay
 band), B >= t/10 on Theta and B <= -t/10 on X_u samples, B = 1 at Theta's centre, t <= 1.
 The rigorous cover at r (phase2.cover.build_cover) then judges B; its open leaves are
 counterexamples that join the samples, and after a few rounds without success the step is
-halved. The result is only a hint: the set claims are proved exactly afterwards and the
+halved. A seeded homotopy (lp.proximal, network_route.certify's seed_barrier) first tries the
+last verified B as it is at the new radius (its open leaves become counterexamples), and its
+LPs' second stage picks the B nearest to B_ref with PROXIMAL of the best margin, so that a seed
+is kept while it verifies and changed only as far as a step needs. The result is only a hint: the set claims are proved exactly afterwards and the
 certificate is checked as on every route.
 """
 
@@ -35,6 +38,8 @@ COEF_CAP = 100.0         # |coefficients| of B (y units, B = 1 at Theta's centre
 COEF_CAP_SMOOTH = 1e4    # the cap with the second stage (which keeps the coefficients small)
 MAX_SIGN_ROWS = 4000     # sign rows outside the band, a random subset
 REGULARIZE = 0.5         # second stage: this fraction of the best margin, least sum |coefficients|
+PROXIMAL = 0.5           # second stage of a seeded homotopy: this fraction, nearest to B_ref
+SECOND_STAGE_TIME = 20.0  # seconds for a second-stage LP (HiGHS stops; the first stage's B is kept)
 
 
 def band_lp(lp, bref: np.ndarray, r: float, extra=None, rng=None, k_zero: int = 4000, mu: float = MUS[0]):
@@ -87,6 +92,10 @@ def band_lp(lp, bref: np.ndarray, r: float, extra=None, rng=None, k_zero: int = 
     if res.status != 0:
         return None, -np.inf
     t_best = float(res.x[-1])
+    if getattr(lp, "proximal", False) and t_best > 0:
+        b_near = _nearest(A_ub, Mc, nb, PROXIMAL * t_best, cap, bref)
+        if b_near is not None:
+            return b_near, PROXIMAL * t_best
     if smooth and t_best > 0:
         b_small = _smallest_coefficients(A_ub, Mc, nb, REGULARIZE * t_best, cap)
         if b_small is not None:
@@ -106,7 +115,24 @@ def _smallest_coefficients(A_ub, Mc, nb, t, cap):
     res = linprog(np.r_[np.zeros(nb), np.ones(nb), 0.0], A_ub=A, b_ub=np.zeros(len(A)),
                   A_eq=np.hstack([Mc, np.zeros((1, nb + 1))]), b_eq=[1.0],
                   bounds=[(-cap, cap)] * nb + [(0, None)] * nb + [(t, T_CAP)],
-                  method="highs")
+                  method="highs", options={"time_limit": SECOND_STAGE_TIME})
+    return res.x[:nb] if res.status == 0 else None
+
+
+def _nearest(A_ub, Mc, nb, t, cap, bref):
+    """Second stage of a seeded homotopy: among the B with margin >= t on the same rows, the
+    one nearest to B_ref (least sum |c - c_ref|): the step changes the verified B only as far as
+    the new radius needs. Variables [c, s, t]."""
+    k = len(A_ub)
+    I = np.eye(nb)
+    A = np.vstack([np.hstack([A_ub[:, :nb], np.zeros((k, nb)), A_ub[:, nb:]]),
+                   np.hstack([I, -I, np.zeros((nb, 1))]),
+                   np.hstack([-I, -I, np.zeros((nb, 1))])])
+    res = linprog(np.r_[np.zeros(nb), np.ones(nb), 0.0], A_ub=A,
+                  b_ub=np.r_[np.zeros(k), bref, -bref],
+                  A_eq=np.hstack([Mc, np.zeros((1, nb + 1))]), b_eq=[1.0],
+                  bounds=[(-cap, cap)] * nb + [(0, None)] * nb + [(t, T_CAP)],
+                  method="highs", options={"time_limit": SECOND_STAGE_TIME})
     return res.x[:nb] if res.status == 0 else None
 
 
@@ -201,7 +227,14 @@ def _grow(lp, steps, verify, log, step, r_max, min_step, rounds, t_min, deadline
         r = r_ok + step
         ok = False
         extra = extra[:0]      # counterexamples of the last radius lie on candidates' zero sets
-        for k in range(rounds):
+        if getattr(lp, "proximal", False):     # a seeded homotopy keeps B while it verifies
+            verdict = verify(bref, r)
+            if verdict is True:
+                log(f"  r = {r:.4g}: the last B verifies as it is")
+                ok, b = True, bref
+            else:
+                extra = _more(extra, verdict, rng)
+        for k in range(0 if ok else rounds):
             progress.phase(f"network route: band LP at r = {r:.4g} (round {k + 1} of {rounds}; "
                            f"verified r = {r_ok:.4g})")
             b, t = best_band_lp(lp, bref, r, extra, rng)

@@ -420,7 +420,8 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     if seed_barrier is None:
         candidates, _ = search(system, bnn, deg_B, log, seed=seed, steps=0, deadline=until(time_budget))
     else:
-        log(f"  seed barrier {seed_barrier} (instead of the mean network's LP)")
+        text = str(seed_barrier)
+        log(f"  seed barrier {text if len(text) <= 100 else text[:97] + '...'} (instead of the mean network's LP)")
         candidates = [(0.0, None, seed_in_y(system, seed_barrier, deg_B))]
     degrees = degrees or ([deg_B, deg_B + 2] if system.n <= CONTINUE_UP_TO_N else [deg_B])
     homotopy_end = until(improve_budget)
@@ -433,6 +434,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
             stage = BandStage(system, bnn, deg, taylor_degree, seed, max_boxes, log, smooth=k > 0)
             if seed_barrier is not None:
                 stage.lp.samples.add_initial_rim()
+                stage.lp.proximal = True     # band LPs: the B nearest to the last verified one
             progress.phase(f"network route: radius homotopy by band LPs, degree {deg}")
             found = band_lp.homotopy(stage.lp, stage.coefficients(B_ok), stage.verify, log, r_max=r_max,
                                      deadline=homotopy_end, seed=seed, r_start=r_ok,
