@@ -220,3 +220,47 @@ def test_affine_in_control():
         affine_in_control(x1 + u**2, u)
     with pytest.raises(CertsymError, match="affine"):
         affine_in_control(sp.sin(u), u)
+
+
+def _pendulum_drift_model(degree=5):
+    from pathlib import Path
+    from certsym.io.system import load_system
+    s = load_system(Path(__file__).resolve().parents[1] / "examples" / "benchmarks" / "pendulum.toml")
+    box = s.lie_bounding_box()
+    expr = affine_in_control(s.dynamics[1], s.u)[0]
+    terms, rem = taylor_model(expr, s.xs, box, degree)
+    return s, box, expr, terms, rem
+
+
+def test_generator_remainder_is_one_the_checker_proves():
+    """build_models keeps a remainder that the checker's own test proves as it is."""
+    from certsym.checker.models import verify_range
+    from certsym.phase1.problem import provable_remainder
+    from certsym.poly import polynomial as P
+    s, box, expr, terms, rem = _pendulum_drift_model()
+    assert rem[0] < 0 < rem[1]
+    got = provable_remainder(expr, terms, rem, s, box, "test", 5)
+    assert got == rem
+    d = expr - P.to_sympy(P.from_terms(terms, s.n), s.xs)
+    assert verify_range(d, s.xs, box, *got) is None
+
+
+def test_remainder_the_checker_cannot_prove_is_widened_or_refused(monkeypatch):
+    """With budgets too small for the checker to prove the true remainder, it is widened (a
+    superset, which the checker then proves within those budgets) or, when widening is not
+    allowed, refused with the reason."""
+    from certsym.checker import models as checker_models
+    from certsym.checker.models import verify_range
+    from certsym.phase1 import problem
+    from certsym.poly import polynomial as P
+    s, box, expr, terms, rem = _pendulum_drift_model()
+    d = expr - P.to_sympy(P.from_terms(terms, s.n), s.xs)
+    assert verify_range(d, s.xs, box, *rem, budget=64) is not None       # too tight for 64 boxes
+    monkeypatch.setattr(problem, "PRECHECK_BOXES", 64)
+    monkeypatch.setattr(checker_models, "BOX_BUDGET", 64)
+    got = problem.provable_remainder(expr, terms, rem, s, box, "test", 5)
+    assert got[0] < rem[0] and rem[1] < got[1]
+    assert verify_range(d, s.xs, box, *got, budget=64) is None
+    monkeypatch.setattr(problem, "WIDEN_TIMES", 0)
+    with pytest.raises(CertsymError, match="lower --taylor-degree"):
+        problem.provable_remainder(expr, terms, rem, s, box, "test", 5)

@@ -9,6 +9,7 @@ import itertools
 from dataclasses import dataclass, field
 from fractions import Fraction
 
+from certsym.errors import CertsymError
 from certsym.io.system import System
 from certsym.poly import polynomial as P
 from certsym.poly.taylor import affine_in_control, taylor_model
@@ -55,19 +56,59 @@ class BarrierProblem:
         return self.system.n
 
 
+PRECHECK_BOXES = 20_000    # the checker's remainder test, first with this budget, then with its own
+WIDEN_TIMES = 6            # a remainder the checker cannot prove is doubled in width up to this often
+_MODELS: dict = {}         # (id(system), degree) -> (system, models): built once per run
+
+
 def build_models(system: System, degree: int) -> list[DynamicsModel]:
+    """The Taylor models of f0 and f1 on the Lie bounding box, each remainder one that the
+    checker's own procedure proves (provable_remainder), built once per system and degree."""
+    key = (id(system), degree)
+    if key in _MODELS and _MODELS[key][0] is system:
+        return _MODELS[key][1]
     box = system.lie_bounding_box()
     models = []
     for name, f in zip(system.states, system.dynamics):
         f0, f1 = affine_in_control(f, system.u)
         parts = []
-        for part in (f0, f1):
-            terms, rem = taylor_model(part, system.xs, box, degree) if box is not None else \
-                (_poly_terms_or_fail(part, system), (Fraction(0), Fraction(0)))
+        for label, part in (("f0", f0), ("f1", f1)):
+            if box is None:
+                terms, rem = _poly_terms_or_fail(part, system), (Fraction(0), Fraction(0))
+            else:
+                terms, rem = taylor_model(part, system.xs, box, degree)
+                rem = provable_remainder(part, terms, rem, system, box, f"{system.name}: {label} of {name}",
+                                         degree)
             parts.append((P.from_terms(terms, system.n), rem))
         models.append(DynamicsModel(name, parts[0][0], parts[0][1], parts[1][0], parts[1][1],
                                     box if box is not None else []))
+    _MODELS[key] = (system, models)
     return models
+
+
+def provable_remainder(expr, terms, rem, system: System, box, what: str, degree: int):
+    """rem, or a wider interval, such that the checker's remainder test (checker.models.
+    verify_range: bisection with the mean-value form, its box budget) proves expr - P in it: a
+    tight remainder of a high-degree model is true (the Taylor model proves it) but may need
+    more boxes than the checker allows, and then the certificate would fail its own check
+    only after the whole run. Tried with PRECHECK_BOXES, then with the checker's budget, then
+    doubled in width (still sound: a superset) up to WIDEN_TIMES times; a CertsymError if none
+    is proved. An exact model (remainder [0, 0]) is kept as it is."""
+    from certsym.checker.models import BOX_BUDGET, verify_range   # the checker's own test
+    lo, hi = rem
+    if lo == 0 and hi == 0:
+        return rem
+    d = expr - P.to_sympy(P.from_terms(terms, system.n), system.xs)
+    budgets = [PRECHECK_BOXES, BOX_BUDGET] + [PRECHECK_BOXES] * WIDEN_TIMES
+    for k, budget in enumerate(budgets):
+        if k >= 2:
+            w = hi - lo
+            lo, hi = lo - w / 2, hi + w / 2
+        if verify_range(d, system.xs, box, lo, hi, budget=budget) is None:
+            return lo, hi
+    raise CertsymError(f"{what}: the checker cannot prove a remainder of the degree-{degree} Taylor model "
+                       f"within {BOX_BUDGET} boxes, even {2 ** WIDEN_TIMES} times wider than its "
+                       f"[{float(rem[0]):.3g}, {float(rem[1]):.3g}]: use a lower --taylor-degree")
 
 
 def _poly_terms_or_fail(expr, system):
