@@ -94,6 +94,7 @@ def test_bench_passes_a_benchmarks_own_options(tmp_path):
     layout = bench.Layout.make(ROOT / "examples", tmp_path, tmp_path, no_readme=True)
     assert layout.options("unstable_lds_all") == ["--route", "network", "--seed-barrier", ULDS_SEED]
     assert layout.options("unstable_lds") == []
+    assert "--taylor-degree" in layout.options("bicycle_steering_box")     # examples/variants/: the same file
     ex = tmp_path / "ex"
     (ex / "benchmarks").mkdir(parents=True)
     (ex / "benchmarks" / "a.toml").write_text("")
