@@ -249,7 +249,6 @@ def test_remainder_the_checker_cannot_prove_is_widened_or_refused(monkeypatch):
     """With budgets too small for the checker to prove the true remainder, it is widened (a
     superset, which the checker then proves within those budgets) or, when widening is not
     allowed, refused with the reason."""
-    from certsym.checker import models as checker_models
     from certsym.checker.models import verify_range
     from certsym.phase1 import problem
     from certsym.poly import polynomial as P
@@ -257,10 +256,9 @@ def test_remainder_the_checker_cannot_prove_is_widened_or_refused(monkeypatch):
     d = expr - P.to_sympy(P.from_terms(terms, s.n), s.xs)
     assert verify_range(d, s.xs, box, *rem, budget=64) is not None       # too tight for 64 boxes
     monkeypatch.setattr(problem, "PRECHECK_BOXES", 64)
-    monkeypatch.setattr(checker_models, "BOX_BUDGET", 64)
     got = problem.provable_remainder(expr, terms, rem, s, box, "test", 5)
     assert got[0] < rem[0] and rem[1] < got[1]
     assert verify_range(d, s.xs, box, *got, budget=64) is None
-    monkeypatch.setattr(problem, "WIDEN_TIMES", 0)
+    monkeypatch.setattr(problem, "WIDENINGS", (1, 2))
     with pytest.raises(CertsymError, match="lower --taylor-degree"):
         problem.provable_remainder(expr, terms, rem, s, box, "test", 5)

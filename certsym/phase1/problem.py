@@ -56,8 +56,8 @@ class BarrierProblem:
         return self.system.n
 
 
-PRECHECK_BOXES = 20_000    # the checker's remainder test, first with this budget, then with its own
-WIDEN_TIMES = 6            # a remainder the checker cannot prove is doubled in width up to this often
+PRECHECK_BOXES = 20_000    # a remainder must be proved by the checker's test within this many boxes
+WIDENINGS = (1, 3 / 2, 2, 3, 4, 8, 16, 32, 64)   # factors tried in turn on a remainder it cannot prove
 _MODELS: dict = {}         # (id(system), degree) -> (system, models): built once per run
 
 
@@ -87,27 +87,26 @@ def build_models(system: System, degree: int) -> list[DynamicsModel]:
 
 
 def provable_remainder(expr, terms, rem, system: System, box, what: str, degree: int):
-    """rem, or a wider interval, such that the checker's remainder test (checker.models.
-    verify_range: bisection with the mean-value form, its box budget) proves expr - P in it: a
-    tight remainder of a high-degree model is true (the Taylor model proves it) but may need
-    more boxes than the checker allows, and then the certificate would fail its own check
-    only after the whole run. Tried with PRECHECK_BOXES, then with the checker's budget, then
-    doubled in width (still sound: a superset) up to WIDEN_TIMES times; a CertsymError if none
-    is proved. An exact model (remainder [0, 0]) is kept as it is."""
-    from certsym.checker.models import BOX_BUDGET, verify_range   # the checker's own test
-    lo, hi = rem
-    if lo == 0 and hi == 0:
+    """rem, or the least of it widened by WIDENINGS (still sound: a superset), such that the
+    checker's remainder test (checker.models.verify_range: bisection with the mean-value form)
+    proves expr - P in it within PRECHECK_BOXES boxes, a tenth of the checker's budget. A tight
+    remainder of a high-degree model is true (the Taylor model proves it) but may need more
+    boxes than the checker allows (the certificate would then fail its own check only after
+    the whole run), or most of the check's time (the bicycle's degree-7 drift: 11.8 s as it is,
+    5.8 s twice as wide). A CertsymError if no factor works; an exact model (remainder
+    [0, 0]) is kept as it is."""
+    from certsym.checker.models import verify_range   # the checker's own test
+    if rem[0] == 0 and rem[1] == 0:
         return rem
     d = expr - P.to_sympy(P.from_terms(terms, system.n), system.xs)
-    budgets = [PRECHECK_BOXES, BOX_BUDGET] + [PRECHECK_BOXES] * WIDEN_TIMES
-    for k, budget in enumerate(budgets):
-        if k >= 2:
-            w = hi - lo
-            lo, hi = lo - w / 2, hi + w / 2
-        if verify_range(d, system.xs, box, lo, hi, budget=budget) is None:
+    mid = (rem[0] + rem[1]) / 2
+    for k in WIDENINGS:
+        lo, hi = mid + (rem[0] - mid) * Fraction(k), mid + (rem[1] - mid) * Fraction(k)
+        lo, hi = min(lo, rem[0]), max(hi, rem[1])
+        if verify_range(d, system.xs, box, lo, hi, budget=PRECHECK_BOXES) is None:
             return lo, hi
-    raise CertsymError(f"{what}: the checker cannot prove a remainder of the degree-{degree} Taylor model "
-                       f"within {BOX_BUDGET} boxes, even {2 ** WIDEN_TIMES} times wider than its "
+    raise CertsymError(f"{what}: the checker's remainder test cannot prove the degree-{degree} Taylor model "
+                       f"within {PRECHECK_BOXES} boxes, even {WIDENINGS[-1]} times wider than its "
                        f"[{float(rem[0]):.3g}, {float(rem[1]):.3g}]: use a lower --taylor-degree")
 
 
