@@ -131,3 +131,29 @@ def test_nearest_stage_keeps_a_reference_that_meets_the_rows():
     near = band_lp._nearest(A, Mc, nb, t / 2, 100.0, far)
     assert np.min(F @ near) >= t / 2 - 1e-7 and abs(near[0] - 1) < 1e-9
     assert np.abs(near - far).sum() <= np.abs(best - far).sum() + 1e-7
+
+
+def test_seeded_homotopy_keeps_a_b_that_verifies_without_lps(monkeypatch):
+    """lp.proximal (a seeded run): while the last B verifies at the next radius it is kept as
+    it is and no band LP runs; past that radius the LP runs with that B's open leaves among
+    its counterexamples."""
+    from certsym.routes import band_lp
+    calls = []
+
+    def lp_stub(lp, bref, r, extra, rng):
+        calls.append((r, len(extra)))
+        return bref + 1.0, 1.0              # a different B, which the judge rejects
+
+    monkeypatch.setattr(band_lp, "best_band_lp", lp_stub)
+    lp = type("LP", (), {"system": type("S", (), {"n": 2})(), "proximal": True})()
+    b0 = np.ones(3)
+
+    def verify(b, r):
+        return True if (np.array_equal(b, b0) and r <= 2.0) else np.zeros((4, 2))
+
+    steps = band_lp.homotopy(lp, b0, verify, lambda *a: None, step=0.5, max_step=1.0, r_max=8.0,
+                             min_step=1 / 8, r_start=0.0)
+    assert [r for r, _ in steps] == [0.0, 0.5, 1.0, 2.0]
+    assert all(np.array_equal(b, b0) for _, b in steps)
+    assert calls and all(r > 2.0 for r, _ in calls)          # LPs only where b0 fails
+    assert all(k >= 4 for _, k in calls)                      # with b0's open leaves
