@@ -42,7 +42,7 @@ def test_old_certificates_are_found_from_any_directory(tmp_path, monkeypatch):
     """Committed certificates name examples/benchmarks/NAME.toml (relative to the repository):
     found from the certificate's folders upwards, whatever the working directory."""
     monkeypatch.chdir(tmp_path)
-    for name in ("dubins_car", "unstable_lds_all"):
+    for name in ("dubins_car", "chesi_4d"):
         path = ROOT / "certificates" / f"{name}.json"
         cert = certificate.read(path)
         assert cert["meta"]["system_file"] == f"examples/benchmarks/{name}.toml"

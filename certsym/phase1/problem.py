@@ -9,6 +9,7 @@ import itertools
 from dataclasses import dataclass, field
 from fractions import Fraction
 
+from certsym.checker.models import verify_range   # the checker's own remainder test
 from certsym.errors import CertsymError
 from certsym.io.system import System
 from certsym.poly import polynomial as P
@@ -95,7 +96,6 @@ def provable_remainder(expr, terms, rem, system: System, box, what: str, degree:
     the whole run), or most of the check's time (the bicycle's degree-7 drift: 11.8 s as it is,
     5.8 s twice as wide). A CertsymError if no factor works; an exact model (remainder
     [0, 0]) is kept as it is."""
-    from certsym.checker.models import verify_range   # the checker's own test
     if rem[0] == 0 and rem[1] == 0:
         return rem
     d = expr - P.to_sympy(P.from_terms(terms, system.n), system.xs)
