@@ -97,32 +97,19 @@ def band_lp(lp, bref: np.ndarray, r: float, extra=None, rng=None, k_zero: int = 
         if b_near is not None:
             return b_near, PROXIMAL * t_best
     if smooth and t_best > 0:
-        b_small = _smallest_coefficients(A_ub, Mc, nb, REGULARIZE * t_best, cap)
+        b_small = _nearest(A_ub, Mc, nb, REGULARIZE * t_best, cap, np.zeros(nb))
         if b_small is not None:
             return b_small, REGULARIZE * t_best
     return res.x[:nb], t_best
 
 
-def _smallest_coefficients(A_ub, Mc, nb, t, cap):
-    """Second stage: among the B with margin >= t on the same rows, the one with the smallest
-    sum of |coefficients| (the first stage's optimum is degenerate once t sits at its cap, and
-    a vertex far out gives a B that is steep between the samples). Variables [c, s, t]."""
-    k = len(A_ub)
-    I = np.eye(nb)
-    A = np.vstack([np.hstack([A_ub[:, :nb], np.zeros((k, nb)), A_ub[:, nb:]]),
-                   np.hstack([I, -I, np.zeros((nb, 1))]),
-                   np.hstack([-I, -I, np.zeros((nb, 1))])])
-    res = linprog(np.r_[np.zeros(nb), np.ones(nb), 0.0], A_ub=A, b_ub=np.zeros(len(A)),
-                  A_eq=np.hstack([Mc, np.zeros((1, nb + 1))]), b_eq=[1.0],
-                  bounds=[(-cap, cap)] * nb + [(0, None)] * nb + [(t, T_CAP)],
-                  method="highs", options={"time_limit": SECOND_STAGE_TIME})
-    return res.x[:nb] if res.status == 0 else None
-
-
 def _nearest(A_ub, Mc, nb, t, cap, bref):
-    """Second stage of a seeded homotopy: among the B with margin >= t on the same rows, the
-    one nearest to B_ref (least sum |c - c_ref|): the step changes the verified B only as far as
-    the new radius needs. Variables [c, s, t]."""
+    """Second stage: among the B with margin >= t on the same rows, the one nearest to bref,
+    least sum |c - bref|. With bref = 0 (the continuation's `smooth` stage) the least sum of
+    |coefficients|: the first stage's optimum is degenerate once t sits at its cap, and a vertex
+    far out gives a B that is steep between the samples. With bref = B_ref (a seeded homotopy)
+    the step changes the verified B only as far as the new radius needs. Variables [c, s, t];
+    HiGHS stops after SECOND_STAGE_TIME seconds (None: the caller keeps the first stage's B)."""
     k = len(A_ub)
     I = np.eye(nb)
     A = np.vstack([np.hstack([A_ub[:, :nb], np.zeros((k, nb)), A_ub[:, nb:]]),

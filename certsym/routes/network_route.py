@@ -267,13 +267,10 @@ def seed_in_y(system: System, expr: sp.Expr, deg_B: int) -> dict:
     """A seed barrier given in x (a polynomial of degree <= deg_B, generator.seed_barrier) as the
     LP's coefficients in y = (x - c)/s: {exponents: float}."""
     center, scale = scaling(system)
-    ys = sp.symbols(f"y0:{system.n}")
-    sub = {x: sp.Rational(c.numerator, c.denominator) + sp.Rational(s.numerator, s.denominator) * y
-           for x, c, s, y in zip(system.xs, center, scale, ys)}
-    poly = sp.Poly(sp.expand(expr.xreplace(sub)), *ys)
-    if poly.total_degree() > deg_B:
-        raise CertsymError(f"the seed barrier has degree {poly.total_degree()}, over deg B = {deg_B}")
-    return {tuple(int(k) for k in e): float(c) for e, c in poly.terms()}
+    B_y = P.affine_substitution(P.from_sympy(expr, system.xs, "the seed barrier"), center, scale)
+    if P.total_degree(B_y) > deg_B:
+        raise CertsymError(f"the seed barrier has degree {P.total_degree(B_y)}, over deg B = {deg_B}")
+    return {e: float(c) for e, c in P.to_terms(B_y).items()}
 
 
 def barrier_in_x(B_y: dict, center, scale, n: int):

@@ -75,12 +75,10 @@ class Layout:
         the first OPTIONS_FILE that names it: beside its system file, in the examples folder's
         benchmarks/ subfolder, in the examples folder (none if no file names it), so that a
         README row is made by the command it names."""
-        seen = []
-        for path in (self.toml(name).parent / OPTIONS_FILE, self.examples / "benchmarks" / OPTIONS_FILE,
-                     self.examples / OPTIONS_FILE):
-            if path in seen or not path.is_file():
+        for path in dict.fromkeys((self.toml(name).parent / OPTIONS_FILE, self.examples / "benchmarks" / OPTIONS_FILE,
+                                   self.examples / OPTIONS_FILE)):
+            if not path.is_file():
                 continue
-            seen.append(path)
             try:
                 table = json.loads(path.read_text()).get("options", {})
                 args = table.get(name)
