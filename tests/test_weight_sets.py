@@ -75,6 +75,20 @@ def test_union_adds_verified_disjoint_boxes_and_mass(union):
     assert r["box_radius"] == boxes[0]["radius"]
 
 
+def test_union_is_skipped_when_the_core_cover_fills_the_leaf_budget(lds_phase1):
+    # a kept box must fit in leaf_budget together with the core's leaves; when the core alone
+    # fills it no box can be kept, so no weight box is tested (nothing is built at all)
+    s, bnn, cert, _ = lds_phase1
+    cert = copy.deepcopy(cert)
+    section, stats = certify_weights(cert, s, bnn, log=quiet, shape=False)
+    core = sum(1 for n in section["boxes"][0]["cover"]["nodes"] if n[0] == "l")
+    lines = []
+    out, out_stats = extend_weights(cert, section, stats, s, bnn, "union", log=lines.append,
+                                    max_tests=30, leaf_budget=core)
+    assert out == section and out_stats == stats
+    assert any("no box can be added" in line for line in lines)
+
+
 @pytest.mark.parametrize("tamper", ["overlap", "claim", "leaf", "widen"])
 def test_union_tampering_rejected(union, tamper):
     s, bnn, cert, stats = union

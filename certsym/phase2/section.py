@@ -123,6 +123,12 @@ def extend_weights(cert, section, stats, system, bnn, weight_set: str = "union",
     first = section["boxes"][0]
     lo = [Fraction(v) for v in first["lo"]]
     hi = [Fraction(v) for v in first["hi"]]
+    core_leaves = sum(1 for node in first["cover"]["nodes"] if node[0] == "l")
+    if weight_set == "union" and core_leaves >= leaf_budget:
+        # the union's boxes must fit in leaf_budget together with the core's leaves: none can
+        log(f"  the first box's cover has {core_leaves} leaves, the union's leaf budget is "
+            f"{leaf_budget}: no box can be added")
+        return section, stats
     if core_cover is None:
         core_cover = build_cover(tests, bnn, weight_box(bnn, lo_vec=lo, hi_vec=hi), root, max_boxes)
         if not core_cover.complete:
