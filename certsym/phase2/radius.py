@@ -87,22 +87,18 @@ def shaped_radii(g: np.ndarray, K: float, r_min: float, r_cap: float = 8.0) -> n
 
 
 def shape_box(tests, bnn, root, r_S: Fraction, points, log, max_boxes, deadline, steps: int = 8):
-    """Shaped boxes by bisection on K, in two families; the one of largest mass as
-    (W, cover, mass, inner radius), or None. The inner radius is the largest uniform radius
-    inside the box (it contains mean +- r*std). Family 1 trades radius freely (radii from 0,
-    weights insensitive at the mean up to the cap); family 2 keeps S inside (radii >= r_S)
-    and counts a weight insensitive at the mean (a dead unit, which may come alive over a
-    wide box) as sensitive as the least sensitive tenth of the others."""
+    """A shaped box by bisection on K, every radius >= r_S so that it contains S (the uniform
+    radius the certificate proves stays r_S), a weight insensitive at the mean (a dead unit,
+    which may come alive over a wide box) counted as sensitive as the least sensitive tenth of
+    the others; as (W, cover, mass, inner radius), or None. (A second family with radii from 0
+    was dropped in session 12: it never gave the first box of a committed certificate, it
+    would lower the proven uniform radius when it did, and it cost `steps` covers per run.)"""
     g = sensitivities(bnn, points)
     pos = g[g > 0]
     if pos.size == 0:
         return None
-    best = None
-    for g_k, floor in ((g, 0.0), (np.maximum(g, np.quantile(pos, 0.1)), float(r_S))):
-        found = _shape_family(tests, bnn, root, g_k, floor, log, max_boxes, deadline, steps)
-        if found is not None and (best is None or found[2] > best[2]):
-            best = found
-    return best
+    return _shape_family(tests, bnn, root, np.maximum(g, np.quantile(pos, 0.1)), float(r_S), log,
+                         max_boxes, deadline, steps)
 
 
 def _shape_family(tests, bnn, root, g, floor, log, max_boxes, deadline, steps):
