@@ -80,3 +80,15 @@ def bounded(fn, *args, what: str = "a step"):
     if kind == "error":
         raise value
     return value
+
+
+def highs_options(cap: float | None = None) -> dict:
+    """linprog options that stop a HiGHS solve at the current deadline (and after `cap`
+    seconds when given): an LP of the network route in 7 states takes minutes, runs in this
+    process, and would otherwise overrun --time-limit. A stopped solve has status != 0, which
+    the callers treat as no solution."""
+    end = current()
+    left = None if end is None else max(end - time.time(), 1.0)
+    limit = left if cap is None else cap if left is None else min(cap, left)
+    return {} if limit is None else {"time_limit": limit}
+

@@ -93,3 +93,25 @@ def test_generate_stops_inside_a_stuck_sos_solve(monkeypatch):
     with pytest.raises(NotCertified, match="time limit"):
         G.both(system, bnn, G.Options(route="sos", time_limit=8.0), log=lambda *a: None, started=t0)
     assert time.time() - t0 < 60
+
+
+def test_highs_options_stop_an_lp_at_the_deadline_and_at_the_cap():
+    assert deadline.highs_options() == {}
+    assert deadline.highs_options(20.0) == {"time_limit": 20.0}
+    with deadline.hard(time.time() + 1000):
+        assert 990 < deadline.highs_options()["time_limit"] <= 1000
+        assert deadline.highs_options(20.0) == {"time_limit": 20.0}
+    with deadline.hard(time.time() - 5):          # past: the least limit, 1 s
+        assert deadline.highs_options() == {"time_limit": 1.0}
+        assert deadline.highs_options(20.0) == {"time_limit": 1.0}
+
+
+def test_a_stopped_highs_solve_is_no_solution_for_the_network_lp():
+    # the scipy contract the network route relies on: HiGHS at its time limit returns a
+    # status other than 0, which NetworkBarrierLP.solve and the band LPs read as "no B"
+    from scipy.optimize import linprog
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((20000, 200))
+    res = linprog(-np.ones(200), A_ub=A, b_ub=np.ones(20000), bounds=[(-1, 1)] * 200,
+                  method="highs", options={"time_limit": 0.0})
+    assert res.status != 0

@@ -27,6 +27,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from certsym import progress
+from certsym.deadline import highs_options
 from certsym.phase2.network_bounds import network_range, weight_box
 
 MUS = (4.0, 0.5, 20.0)   # relaxations of the condition away from B = 0 (y units per time), tried in turn
@@ -88,7 +89,8 @@ def band_lp(lp, bref: np.ndarray, r: float, extra=None, rng=None, k_zero: int = 
     Mc, _ = lp.features(tc[None, :])
     res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A_ub, b_ub=np.zeros(len(A_ub)),
                   A_eq=np.hstack([Mc, np.zeros((1, 1))]), b_eq=[1.0],
-                  bounds=[(-cap, cap)] * nb + [(None, T_CAP)], method="highs")
+                  bounds=[(-cap, cap)] * nb + [(None, T_CAP)], method="highs",
+                  options=highs_options())
     if res.status != 0:
         return None, -np.inf
     t_best = float(res.x[-1])
@@ -119,7 +121,7 @@ def _nearest(A_ub, Mc, nb, t, cap, bref):
                   b_ub=np.r_[np.zeros(k), bref, -bref],
                   A_eq=np.hstack([Mc, np.zeros((1, nb + 1))]), b_eq=[1.0],
                   bounds=[(-cap, cap)] * nb + [(0, None)] * nb + [(t, T_CAP)],
-                  method="highs", options={"time_limit": SECOND_STAGE_TIME})
+                  method="highs", options=highs_options(SECOND_STAGE_TIME))
     return res.x[:nb] if res.status == 0 else None
 
 

@@ -26,6 +26,7 @@ from scipy.optimize import linprog
 from tqdm import tqdm
 
 from certsym import progress
+from certsym.deadline import hard, highs_options
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.io.system import System, dynamics_function, sample_region
@@ -221,7 +222,8 @@ class NetworkBarrierLP:
             b_ub = np.r_[np.zeros(len(rows) + len(Mt) + len(Mu)), v + rho, rho - v]
             res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A_ub, b_ub=b_ub,
                           A_eq=np.hstack([Mc, np.zeros((1, 1))]), b_eq=[1.0],
-                          bounds=[(-100, 100)] * nb + [(None, 1.0)], method="highs")
+                          bounds=[(-100, 100)] * nb + [(None, 1.0)], method="highs",
+                          options=highs_options())
             if res.status != 0:
                 break
             bprev, t = res.x[:nb], float(res.x[-1])
@@ -257,7 +259,7 @@ class NetworkBarrierLP:
         A_eq = np.hstack([Mc, np.zeros((1, 1))])
         bounds = [(-100, 100)] * nb + [(None, 1.0)]
         res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=[1.0],
-                      bounds=bounds, method="highs")
+                      bounds=bounds, method="highs", options=highs_options())
         if res.status != 0:
             return None, -np.inf
         return dict(zip(self.basis, res.x[:nb])), float(res.x[-1])
@@ -298,6 +300,11 @@ def search(system: System, bnn, deg_B: int, log, seed: int = 0, n_lie: int | Non
         log(f"  network LP r = 0, lambda = {lam:g}: margin {t:.3g}")
         if B is not None and t > t_min:
             scored.append((t, lam, B))
+        if late():
+            break
+    if not scored and late():
+        raise NotCertified(f"{system.name}: the time budget ran out during the sampled LP for B "
+                           f"(degree {deg_B}, {len(samples.lie)} states; each LP is stopped at it)")
     scored.sort(key=lambda z: -z[0])
     if scored:
         results.append((0.0, scored[0][1], scored[0][2]))
@@ -415,7 +422,8 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         return end if stop is None else stop if end is None else min(stop, end)
 
     if seed_barrier is None:
-        candidates, _ = search(system, bnn, deg_B, log, seed=seed, steps=0, deadline=until(time_budget))
+        with hard(until(time_budget)):     # its LPs stop at the search's budget too
+            candidates, _ = search(system, bnn, deg_B, log, seed=seed, steps=0, deadline=until(time_budget))
     else:
         text = str(seed_barrier)
         log(f"  seed barrier {text if len(text) <= 100 else text[:97] + '...'} (instead of the mean network's LP)")
