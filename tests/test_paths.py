@@ -39,11 +39,12 @@ def tiny_project(tmp_path_factory):
 
 
 def test_old_certificates_are_found_from_any_directory(tmp_path, monkeypatch):
-    """Committed certificates name examples/benchmarks/NAME.toml (relative to the repository):
-    found from the certificate's folders upwards, whatever the working directory."""
+    """Older committed certificates (the phase-1 ones) name examples/benchmarks/NAME.toml
+    (relative to the repository): found from the certificate's folders upwards, whatever the
+    working directory."""
     monkeypatch.chdir(tmp_path)
     for name in ("dubins_car", "chesi_4d"):
-        path = ROOT / "certificates" / f"{name}.json"
+        path = ROOT / "certificates" / "phase1" / f"{name}.json"
         cert = certificate.read(path)
         assert cert["meta"]["system_file"] == f"examples/benchmarks/{name}.toml"
         assert certificate.resolve_system_file(cert, path) == (BENCH / f"{name}.toml").resolve()
