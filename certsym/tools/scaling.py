@@ -66,7 +66,7 @@ def time_covers(cert: dict, toml: Path, workers: int, scheduler: str | None = No
 
 
 UNION_TESTS = 8    # weight boxes the timed union search tests, one batch of grow_union (a count: the same work
-                   # on any executor; each is a cover as large as the certificate's, 62,200 leaves on the bicycle)
+                   # on any executor; each is a cover about as large as the certificate's, 56,019 leaves on the bicycle)
 
 
 def time_union(cert: dict, toml: Path, workers: int, scheduler: str | None = None) -> tuple[float, int]:
@@ -78,8 +78,11 @@ def time_union(cert: dict, toml: Path, workers: int, scheduler: str | None = Non
     with executor.using(workers, scheduler) as ex:
         ex.ready.wait()
         t0 = time.perf_counter()
+        # no leaf budget: generate skips a union whose core alone fills it (the bicycle's), but
+        # this times the search's parallel work, UNION_TESTS covers, whatever is kept
         section, _ = extend_weights(cert, {**cert["weights"], "boxes": cert["weights"]["boxes"][:1]}, {},
-                                    system, bnn, "union", log=lambda *a: None, max_tests=UNION_TESTS)
+                                    system, bnn, "union", log=lambda *a: None, max_tests=UNION_TESTS,
+                                    leaf_budget=10**9)
         return time.perf_counter() - t0, len(section["boxes"]) - 1
 
 
