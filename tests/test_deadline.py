@@ -106,12 +106,13 @@ def test_highs_options_stop_an_lp_at_the_deadline_and_at_the_cap():
         assert deadline.highs_options(20.0) == {"time_limit": 1.0}
 
 
-def test_a_stopped_highs_solve_is_no_solution_for_the_network_lp():
-    # the scipy contract the network route relies on: HiGHS at its time limit returns a
-    # status other than 0, which NetworkBarrierLP.solve and the band LPs read as "no B"
-    from scipy.optimize import linprog
-    rng = np.random.default_rng(0)
-    A = rng.standard_normal((20000, 200))
-    res = linprog(-np.ones(200), A_ub=A, b_ub=np.ones(20000), bounds=[(-1, 1)] * 200,
-                  method="highs", options={"time_limit": 0.0})
-    assert res.status != 0
+def test_a_stopped_lp_is_no_barrier_for_the_network_route(monkeypatch):
+    """NetworkBarrierLP.solve passes highs_options to HiGHS and reads a solve stopped at its
+    time limit as no B (here a limit of 0 s, so the stop does not depend on the clock)."""
+    from certsym.routes import network_route as NR
+    system, bnn = G.load(BENCH / "unstable_lds.toml")
+    lp = NR.NetworkBarrierLP(system, bnn, 2, NR.Samples(system, np.random.default_rng(0), 500))
+    B, t = lp.solve(0.0, -1.0)
+    assert B is not None and t > 0                    # the same LP, not stopped, has a B
+    monkeypatch.setattr(NR, "highs_options", lambda cap=None: {"time_limit": 0.0})
+    assert lp.solve(0.0, -1.0) == (None, -np.inf)

@@ -105,6 +105,10 @@ def _leaf_stats(section) -> dict:
     return {"cover_leaves": sum(counts.values()), "leaf_reasons": counts}
 
 
+def _cover_leaves(box: dict) -> int:
+    return _leaf_stats({"boxes": [box]})["cover_leaves"]
+
+
 def extend_weights(cert, section, stats, system, bnn, weight_set: str = "union", log=print,
                    max_boxes: int = 200_000, core_cover: Cover | None = None,
                    budget: float | None = None, delta: Fraction = Fraction(1, 2), samples: int = 200,
@@ -123,7 +127,7 @@ def extend_weights(cert, section, stats, system, bnn, weight_set: str = "union",
     first = section["boxes"][0]
     lo = [Fraction(v) for v in first["lo"]]
     hi = [Fraction(v) for v in first["hi"]]
-    core_leaves = sum(1 for node in first["cover"]["nodes"] if node[0] == "l")
+    core_leaves = _cover_leaves(first)
     if weight_set == "union" and core_leaves >= leaf_budget:
         # the union's boxes must fit in leaf_budget together with the core's leaves: none can
         log(f"  the first box's cover has {core_leaves} leaves, the union's leaf budget is "

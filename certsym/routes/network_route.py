@@ -422,8 +422,9 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         return end if stop is None else stop if end is None else min(stop, end)
 
     if seed_barrier is None:
-        with hard(until(time_budget)):     # its LPs stop at the search's budget too
-            candidates, _ = search(system, bnn, deg_B, log, seed=seed, steps=0, deadline=until(time_budget))
+        stop = until(time_budget)
+        with hard(stop):                   # its LPs stop at the search's budget too
+            candidates, _ = search(system, bnn, deg_B, log, seed=seed, steps=0, deadline=stop)
     else:
         text = str(seed_barrier)
         log(f"  seed barrier {text if len(text) <= 100 else text[:97] + '...'} (instead of the mean network's LP)")
