@@ -3,6 +3,7 @@ checker's verdict and reasons and the generator's covers are byte for byte the o
 process, on a 2-worker LocalCluster and when a worker dies in the middle of the run."""
 
 import copy
+import dataclasses
 import json
 import os
 from fractions import Fraction
@@ -113,6 +114,45 @@ def test_claims_checked_beside_the_cluster_give_the_reasons_of_one_process(cert,
         ex.close()
 
 
+def test_remainder_claims_on_the_cluster_spend_the_same_work_and_stop_at_the_same_limit(cert, cluster, monkeypatch):
+    """The remainder claims' bisections run on the cluster (models.remainder_task), each given
+    the work spent before it: with the models budget lowered so that the second claim passes
+    it, the cluster and one process give the same reason (the limit, with the same claim named),
+    and with the budget as it is the same verdict and the same work spent."""
+    from certsym.checker import limits, models, problem
+    P = problem.build(cert)
+    P = dataclasses.replace(P, models=P.models * 2)   # dubins_car's one claim with a bisection, twice
+    here, there = limits.Work(), limits.Work()
+    ex = Executor(scheduler=cluster.scheduler_address)
+    ex.ready.wait()
+    try:
+        assert models.check_models(P, here) == models.check_models(P, there, ex) == []
+        assert here.used == there.used and here.used["models"] > 0
+        done = ex.computed["cluster"]
+        assert done == 2 and ex.computed["here"] == 0, ex.computed
+        spent = []      # the work of the first k models' claims, k = 1, 2, ...
+        for k in range(1, len(P.models) + 1):
+            w = limits.Work()
+            models.check_models(dataclasses.replace(P, models=P.models[:k]), w)
+            spent.append(w.used["models"])
+        first = next(v for v in spent if v > 0)
+        assert first < here.used["models"]          # a second claim needs bisection too
+        monkeypatch.setitem(limits.BUDGETS, "models", ((first + here.used["models"]) / 2,
+                                                       limits.BUDGETS["models"][1]))
+        outcomes = []
+        for executor in (None, ex):
+            try:
+                models.check_models(P, limits.Work(), executor)
+                outcomes.append(None)
+            except limits.Malformed as exc:
+                outcomes.append(str(exc))
+        assert outcomes[0] is not None and outcomes[0] == outcomes[1], outcomes
+        assert "over the checker's limit" in outcomes[0]
+        assert ex.computed["cluster"] > done
+    finally:
+        ex.close()
+
+
 def test_a_claim_that_stops_the_check_stops_the_cluster_s_leaves(cert, cluster, monkeypatch):
     """A remainder claim over the checker's budget (Malformed) while the cluster checks the
     leaves: the same verdict as in one process (the weights are never reported), and the map
@@ -120,7 +160,7 @@ def test_a_claim_that_stops_the_check_stops_the_cluster_s_leaves(cert, cluster, 
     from certsym.checker import verdict
     from certsym.checker.values import Malformed
 
-    def over_budget(P, work):
+    def over_budget(P, work, executor=None):
         raise Malformed("dynamics_models[0]: over the checker's limit")
     monkeypatch.setattr(verdict, "check_models", over_budget)
     stopped = []

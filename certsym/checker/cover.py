@@ -2,6 +2,8 @@
 and C): reading the preorder k-d tree of one weight box, whose root must contain the Lie
 bounding box, and discharging each leaf by its reason (B>0, B<0, out:j, cond, tube)."""
 
+import contextlib
+import gc
 import re
 
 import mpmath.libmp as libmp
@@ -195,14 +197,28 @@ def check_chunk(tests: LeafTests, chunk: tuple) -> tuple:
     tests of one chunk, at most LEAF_FAILURES failures (pure: the same answer wherever it runs)."""
     first, Wiv, items = chunk
     failures, count = [], 0
-    for k, reason, X in items:
-        count += 1
-        why = tests.check(reason, X, Wiv)
-        if why is not None:
-            failures.append((k, why))
-            if len(failures) == LEAF_FAILURES:
-                break
+    with no_gc():
+        for k, reason, X in items:
+            count += 1
+            why = tests.check(reason, X, Wiv)
+            if why is not None:
+                failures.append((k, why))
+                if len(failures) == LEAF_FAILURES:
+                    break
     return first, count, failures
+
+
+@contextlib.contextmanager
+def no_gc():
+    """kernel: Python's cycle collector paused for a chunk of leaf tests (they make no reference
+    cycles, only many short-lived tuples, and a dask worker's heap made each collection slow)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def cover_chunks(P: Problem, N: Network, tests: LeafTests, b: int, box: dict, lo: list, hi: list) -> tuple:

@@ -106,8 +106,8 @@ class Executor:
 
     def map_async(self, fn, shared, chunks: list, progress=None) -> "Pending":
         """map(...) begun now: on a cluster, in a background thread of this process, which
-        meanwhile does other work (the checker: the remainder and SOS claims while the cluster
-        checks the leaves); in this process alone, at result(), so the work is done in the order
+        meanwhile does other work (the checker: the SOS claims, and the remainder claims' tasks,
+        while the cluster checks the leaves); in this process alone, at result(), so the work is done in the order
         of a plain map. Pending.result() is map's list; Pending.stop() gives the map up."""
         return Pending(self, fn, shared, chunks, progress, not self._alone(len(chunks)))
 
@@ -162,6 +162,25 @@ class Executor:
             if progress is not None:
                 progress(len(run.results), n)
         return [run.results[i] for i in range(n)]
+
+    def call(self, fn, shared, chunk):
+        """fn(shared, chunk) as one task on the cluster, its arguments sent with it (nothing is
+        broadcast: a broadcast while a worker dies can wait forever), while other maps run
+        there; in this process when there is no cluster, or when dask gives the task up (its
+        workers died) or the cluster is gone. The same answer either way (fn pure)."""
+        if self._alone(1):
+            return fn(shared, chunk)
+        self._begin()
+        self.ready.wait(START_WAIT)
+        client = self.client
+        if client is not None:
+            try:
+                out = client.submit(fn, shared, chunk, pure=False).result()
+                self.computed["cluster"] += 1
+                return out
+            except Exception:
+                pass
+        return self._here(fn, shared, chunk)
 
     def _here(self, fn, shared, chunk):
         self.computed["here"] += 1
@@ -228,6 +247,7 @@ class _Run:
         self.front, self.back, self.results, self.running, self.failed = 0, len(chunks) - 1, {}, {}, []
         self.lock, self.wake, self.started = threading.Lock(), threading.Event(), False
         self.sent = None   # the chunks on the workers (one broadcast _Sealed), once the cluster runs
+        self.shared_future = None   # shared on the workers (its own: another map may scatter another)
 
     def start_cluster(self) -> None:
         ex = self.ex
@@ -237,6 +257,7 @@ class _Run:
         try:
             if not _same(ex.scattered[0], self.shared):
                 ex.scattered = self.shared, ex.client.scatter(self.shared, broadcast=True, hash=False)
+            self.shared_future = ex.scattered[1]
             # the chunks go to every worker once (not through the scheduler with each task),
             # each pickled here on its own: a worker unpickles only the chunks it computes (dask's
             # own serialization of the chunks as one object took 1 s of the bicycle's check)
@@ -249,7 +270,7 @@ class _Run:
     def submit(self) -> None:
         with self.lock:
             while len(self.running) < self.ex.capacity and self.front <= self.back:
-                f = self.ex.client.submit(_call, self.fn, self.ex.scattered[1], self.sent, self.front, pure=False)
+                f = self.ex.client.submit(_call, self.fn, self.shared_future, self.sent, self.front, pure=False)
                 self.running[f] = self.front
                 self.front += 1
                 f.add_done_callback(self.done)

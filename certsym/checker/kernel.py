@@ -170,16 +170,22 @@ class PolySet:
     the polynomial's exact range over the box."""
 
     def __init__(self, polys: list):
+        # kernel: a constant (or zero) polynomial's value is computed once, here: idot(0,
+        # [([1, 1], c)]) over its terms is what the FixedDot gives it on every leaf
+        self.count = len(polys)
+        self.const = {j: idot(ZERO, [(ONE, c) for c, _ in terms]) for j, terms in enumerate(polys)
+                      if all(not slots for _, slots in terms)}
+        self.live = [j for j in range(len(polys)) if j not in self.const]
         self.monomials, where, cols = [], {}, []
-        for terms in polys:
+        for j in self.live:
             col = []
-            for c, slots in terms:
+            for c, slots in polys[j]:
                 if slots not in where:
                     where[slots] = len(self.monomials)
                     self.monomials.append(slots)
                 col.append((where[slots], c))
             cols.append(col)
-        self.dot = FixedDot(cols)
+        self.dot = FixedDot(cols) if cols else None
 
     def ranges(self, pw: list) -> list:
         out = []
@@ -194,7 +200,15 @@ class PolySet:
         return out
 
     def __call__(self, pw: list) -> list:
-        return self.dot(self.ranges(pw))
+        if not self.const:
+            return self.dot(self.ranges(pw))
+        out = [None] * self.count
+        if self.dot is not None:
+            for j, v in zip(self.live, self.dot(self.ranges(pw))):
+                out[j] = v
+        for j, v in self.const.items():
+            out[j] = v
+        return out
 
 
 def mean_value_form(fc: tuple, G: list, X: list, C: list) -> tuple:

@@ -1,7 +1,9 @@
 """Taylor-remainder claims (docs/CERTIFICATE.md, "`barrier` claims", MODEL): each model box
 contains the Lie bounding box, and for all x in it f0(x) - F0(x) and f1(x) - F1(x) lie in the
 claimed intervals: exactly when the difference is identically zero, otherwise by interval
-bisection with a mean-value form (verify_range)."""
+bisection with a mean-value form (verify_range). On a cluster (distributed.py) each bisection
+runs on a worker, one claim at a time and in order, each with the work already spent, so the
+reasons and limits are those of this process alone."""
 
 import collections
 
@@ -9,7 +11,9 @@ import mpmath.libmp as libmp
 import sympy
 
 from .arithmetic import IV_PREC, compile_expr, ends, inside, midpoint, span_interval
+from .cover import no_gc
 from .kernel import mean_value_form
+from .limits import Malformed, Work
 from .problem import Problem
 from .values import terms_to_expr
 
@@ -64,8 +68,35 @@ def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET, work=None
     return None
 
 
-def check_models(P: Problem, work) -> list:
-    """The remainder claims of every dynamics model."""
+def remainder_task(_, job: tuple) -> tuple:
+    """verify_range of one claim, the work spent so far given: (why, error, work spent after),
+    error the message of a limit passed (Malformed), raised again by the caller (pure)."""
+    e, syms, box, lo, hi, what, used = job
+    work = Work()
+    work.used["models"] = used
+    try:
+        with no_gc():
+            why = verify_range(e, syms, box, lo, hi, work=work, what=what)
+    except Malformed as exc:
+        return None, str(exc), work.used["models"]
+    return why, None, work.used["models"]
+
+
+def _verify(e, syms, box, lo, hi, work, what: str, executor) -> str | None:
+    """verify_range here, or (a parallel executor) as one task on the cluster: the same answer,
+    the same work spent, the same limit error."""
+    if executor is None or not executor.parallel:
+        return verify_range(e, syms, box, lo, hi, work=work, what=what)
+    why, error, used = executor.call(remainder_task, None, (e, syms, box, lo, hi, what, work.used["models"]))
+    work.used["models"] = used
+    if error is not None:
+        raise Malformed(error)
+    return why
+
+
+def check_models(P: Problem, work, executor=None) -> list:
+    """The remainder claims of every dynamics model (their bisections on the executor, if given:
+    on a cluster the cover's leaves are checked meanwhile)."""
     S, out = P.S, []
     for i, m in enumerate(P.models):
         what = f"dynamics_models[{i}] ({m.state})"
@@ -79,6 +110,6 @@ def check_models(P: Problem, work) -> list:
                     out.append(f"{label} fails: the difference is 0")
             elif P.bbox is None:
                 out.append(f"{label}: not exact, and the Lie region has no bounding box")
-            elif why := verify_range(d, S.syms, m.box, lo, hi, work=work, what=label):
+            elif why := _verify(d, S.syms, m.box, lo, hi, work, label, executor):
                 out.append(f"{label} not verified: {why}")
     return out

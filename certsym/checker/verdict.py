@@ -131,12 +131,13 @@ def _check(cert, system_path, reasons: list, info: dict, progress, executor) -> 
     npz = None if system_path is None else check_system_file(cert["barrier"]["system"], system_path, reasons)
     reasons += [r for key, raw, ex in P.regions
                 for r in contains_reasons(parse_region(raw, P.S.n, False, f"barrier.system.{key}"), ex, f"set {key}")]
-    # kernel: on a cluster the cover's leaves are checked while this process checks the claims
+    # kernel: on a cluster the cover's leaves are checked while the remainder claims run there
+    # too, one task at a time (models.py), and this process checks the SOS claims
     early = None
     if "weights" in cert and executor is not None and executor.parallel:
         early = WeightsCheck(cert, P, info, work, npz, progress, executor)
     try:
-        reasons += check_models(P, work)
+        reasons += check_models(P, work, executor if early is not None else None)
         reasons += check_claims(P, cert["barrier"]["claims"], work)
     except BaseException:
         if early is not None:
