@@ -97,39 +97,62 @@ def test_interval_poly_encloses_mpmath():
             assert plo[k] <= ref.a and phi[k] >= ref.b
 
 
-def _term_by_term(f, lo, hi):
-    """IntervalPoly's rule written out: per term (c * X_i^a_i ...) in order, terms added in order."""
-    N = lo.shape[0]
-    acc = (np.zeros(N), np.zeros(N))
-    for e, cl, ch in zip(f.exps, f.clo, f.chi):
-        term = (np.full(N, cl), np.full(N, ch))
-        for i, k in enumerate(e):
-            if k:
-                term = intervals.imul(term, intervals.ipow((lo[:, i], hi[:, i]), k))
-        acc = intervals.iadd(acc, term)
-    return acc
+def _exact_rule(f, lo, hi):
+    """IntervalPoly's interval rule in exact rationals, per box: each term the coefficient times
+    the product of the exact power ranges, the terms summed exactly."""
+    def power(a, b, k):
+        ends = [a ** k, b ** k]
+        return (Fraction(0) if k % 2 == 0 and a <= 0 <= b else min(ends)), max(ends)
+    def mul(x, y):
+        p = [u * v for u in x for v in y]
+        return min(p), max(p)
+    out = []
+    for box_lo, box_hi in zip(lo, hi):
+        acc = (Fraction(0), Fraction(0))
+        for e, cl, ch in zip(f.exps, f.clo, f.chi):
+            m = (Fraction(1), Fraction(1))
+            for a, b, k in zip(box_lo, box_hi, e):
+                if k:
+                    m = mul(m, power(Fraction(a), Fraction(b), k))
+            t = mul((Fraction(cl), Fraction(ch)), m)
+            acc = (acc[0] + t[0], acc[1] + t[1])
+        out.append(acc)
+    return out
 
 
-def test_interval_poly_on_shared_powers_is_the_term_by_term_rule_bit_for_bit():
-    """The generator's polynomials computed together on one Powers table (each power once, the
-    terms' products as one array) give the values of the term-by-term rule exactly, and a
+def test_interval_polys_in_a_batch_are_computed_alone_and_enclose_the_exact_rule():
+    """The generator's polynomials computed together on one Powers table (each monomial once,
+    the terms' products as one array) give bit for bit what each gives alone, contain the exact
+    rational value of their interval rule on every box and lie within rounding of it; a
     polynomial asked twice on the same table gives the same object."""
     n, rng = 3, np.random.default_rng(11)
     ctx = P.context(n)
     polys = [ctx.from_dict({(2, 0, 1): P.fmpq_of(Fraction(-1, 3)), (0, 3, 0): 7, (0, 0, 0): 1}),
              ctx.from_dict({(4, 1, 0): P.fmpq_of(Fraction(5, 7)), (0, 0, 2): -2, (1, 1, 1): 3}),
-             ctx.from_dict({(0, 0, 0): P.fmpq_of(Fraction(1, 10))}), ctx.from_dict({})]
+             ctx.from_dict({(0, 0, 0): P.fmpq_of(Fraction(1, 10))}), ctx.from_dict({}),
+             ctx.from_dict({(2, 0, 1): 4, (1, 2, 0): P.fmpq_of(Fraction(-2, 9))}),
+             ctx.from_dict({(0, 0, 7): P.fmpq_of(Fraction(1, 3))})]
     lo = rng.uniform(-2, 1, size=(50, n))
     hi = lo + rng.uniform(0, 1, size=(50, n))
-    lo[0], hi[0] = [-np.inf, 0, 1], [1, np.inf, 2]     # unbounded and point-like boxes too
-    lo[1] = hi[1]
+    lo[1] = hi[1]                                     # a point
+    fs = [intervals.IntervalPoly(q) for q in polys]
     X = intervals.Powers(lo, hi)
-    for poly in polys:
-        f = intervals.IntervalPoly(poly)
-        got, want = f(lo, hi, X), _term_by_term(f, lo, hi)
-        assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(got, want))
+    intervals.PolyBatch(fs + fs[:2]).fill(X)
+    for f in fs:
+        got, alone = f(lo, hi, X), f(lo, hi)
+        assert all(np.array_equal(a, b) for a, b in zip(got, alone))
         assert f(lo, hi, X) is got
-        assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(f(lo, hi), want))
+        for k, (elo, ehi) in enumerate(_exact_rule(f, lo, hi)):
+            assert Fraction(got[0][k]) <= elo and ehi <= Fraction(got[1][k])
+            slack = 1e-12 * (1 + abs(float(elo)) + abs(float(ehi)))
+            assert float(elo) - got[0][k] <= slack and got[1][k] - float(ehi) <= slack
+    # unbounded boxes: the trivial end, never nan
+    ulo, uhi = np.array([[-np.inf, 0, 1]]), np.array([[1, np.inf, 2]])
+    for f in fs:
+        a, b = f(ulo, uhi)
+        assert not np.isnan(a).any() and not np.isnan(b).any() and a[0] <= b[0]
+    a, b = fs[0](ulo, uhi)
+    assert b[0] == np.inf                              # 7 x2^3 with x2 up to +inf
 
 
 def test_outward_rounding_of_sums_is_needed_and_done():

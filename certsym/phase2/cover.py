@@ -16,7 +16,7 @@ from certsym.phase2.network_bounds import WeightBox
 from certsym.poly import polynomial as P
 
 
-SPREAD_BOXES = 8192  # from the first level with this many boxes to test, subtrees are handed out
+SPREAD_BOXES = 2048  # from the first level with this many boxes to test, subtrees are handed out
 GROUP_BOXES = 1024   # boxes per group of subtrees (fixed: the groups do not depend on the workers)
 
 

@@ -136,36 +136,101 @@ class Powers:
 class IntervalPoly:
     """Natural interval extension of sum_alpha c_alpha prod_i X_i^alpha_i, terms in the
     certificate's order (sorted exponent vectors), coefficients enclosed outward: each term is
-    ((c_lo, c_hi) * X_1^a_1) * X_2^a_2 ..., over the variables with a_i > 0 in order, and the
-    terms are added in order, every operation rounded outward; the products of all terms are
-    computed together (the same operations on a terms x boxes array)."""
+    (c_lo, c_hi) * ((X_1^a_1 * X_2^a_2) ...), over the variables with a_i > 0 in order, every
+    operation rounded outward, and the terms summed with an error bound (PolyBatch). Values are
+    kept on the Powers table of their boxes; PolyBatch computes several polynomials at once,
+    with the same values."""
 
     def __init__(self, poly):
         terms = sorted((tuple(int(v) for v in e), c) for e, c in poly.to_dict().items())
         self.exps = [e for e, _ in terms]
         self.clo = [float_down(Fraction(int(c.p), int(c.q))) for _, c in terms]
         self.chi = [float_up(Fraction(int(c.p), int(c.q))) for _, c in terms]
-        E = np.array(self.exps, np.int64).reshape(len(terms), -1) if terms else np.zeros((0, 0), np.int64)
-        # per variable: the rows of the terms with each exponent k > 0
-        self.factors = [(i, [(k, np.flatnonzero(E[:, i] == k)) for k in np.unique(E[:, i]) if k])
-                        for i in range(E.shape[1]) if E[:, i].any()]
-        self.rows = [np.flatnonzero(E[:, i] > 0) for i, _ in self.factors]
-        self.c = (np.array(self.clo)[:, None], np.array(self.chi)[:, None])
+        self.trivial = not any(any(e) for e in self.exps)   # 0 or a constant: no products
+        self.alone = None
 
     def __call__(self, lo: np.ndarray, hi: np.ndarray, powers: Powers | None = None):
         pw = Powers(lo, hi) if powers is None else powers
         got = pw.values.get(id(self))
         if got is not None and got[0] is self:   # the entry holds self: its id is not reused
             return got[1]
-        N, T = lo.shape[0], len(self.exps)
-        tlo, thi = np.repeat(self.c[0], N, 1), np.repeat(self.c[1], N, 1)
-        for (i, by_k), rows in zip(self.factors, self.rows):
-            plo, phi = np.empty((T, N)), np.empty((T, N))
+        if self.alone is None:
+            self.alone = PolyBatch([self])
+        self.alone.fill(pw)
+        return pw.values[id(self)][1]
+
+
+class PolyBatch:
+    """IntervalPolys computed together on one Powers table. Each distinct monomial's range once
+    (the imul product of its power ranges, over the variables in order), each term the imul of
+    its coefficient's interval with its monomial's range (so a polynomial's terms, and its value,
+    do not depend on the others in the batch), and each polynomial's terms summed on its own
+    rows: the float sum S (np.add.reduceat, row after row) is within g A of the exact sum,
+    A >= sum |t| a float sum as well (so the exact sum of |t| is at most A / (1 - g)) and
+    g = gamma_{T-1} = (T - 1) u / (1 - (T - 1) u), u = 2^-53 (Higham, Accuracy and Stability
+    of Numerical Algorithms, 2nd ed., eq. (4.4)); the error is at most c A with
+    c = 2 T u >= g / (1 - g) (T < 2^40), plus T eta for sums in the subnormal range, so
+    S - up(c A + T eta) rounded down is a lower end (likewise above); a single term is its own
+    sum; a box with an infinite or nan term gets the trivial end. A constant or zero
+    polynomial is filled without products. One pass of array operations for all the
+    polynomials instead of several per polynomial."""
+
+    def __init__(self, polys: list):
+        seen = {}
+        for q in polys:
+            seen.setdefault(id(q), q)
+        self.polys = list(seen.values())
+        self.full = [q for q in self.polys if not q.trivial]
+        exps = [e for q in self.full for e in q.exps]
+        self.count = np.array([len(q.exps) for q in self.full], np.int64)
+        self.starts = np.concatenate([[0], np.cumsum(self.count)[:-1]]).astype(np.int64) if self.full else None
+        monos = sorted({e for e in exps if any(e)})
+        where = {m: k for k, m in enumerate(monos)}
+        self.term_mono = np.array([where.get(e, -1) for e in exps], np.int64)   # -1: the constant term
+        E = np.array(monos, np.int64).reshape(len(monos), -1) if monos else np.zeros((0, 0), np.int64)
+        self.n_mono = len(monos)
+        # per variable in order: the monomials with an exponent k > 0, and those it starts
+        first = np.full(len(monos), -1)
+        for i in range(E.shape[1]):
+            first[(first < 0) & (E[:, i] > 0)] = i
+        self.factors = [(i, [(k, np.flatnonzero(E[:, i] == k)) for k in np.unique(E[:, i]) if k],
+                         np.flatnonzero((E[:, i] > 0) & (first == i)), np.flatnonzero((E[:, i] > 0) & (first != i)))
+                        for i in range(E.shape[1]) if E[:, i].any()]
+        self.c = (np.array([c for q in self.full for c in q.clo])[:, None],
+                  np.array([c for q in self.full for c in q.chi])[:, None])
+        self.bound = (2.0 * self.count * 2.0 ** -53)[:, None]
+        self.single = (self.count == 1)[:, None]
+
+    def fill(self, pw: Powers) -> None:
+        """Every polynomial's value on pw's boxes, into pw.values (those already there are kept)."""
+        def have(q):
+            got = pw.values.get(id(q))
+            return got is not None and got[0] is q
+        N = pw.lo.shape[0]
+        for q in self.polys:
+            if q.trivial and not have(q):
+                pw.values[id(q)] = (q, (np.full(N, q.clo[0]), np.full(N, q.chi[0])) if q.exps
+                                    else (np.zeros(N), np.zeros(N)))
+        if not self.full or all(have(q) for q in self.full):
+            return
+        mlo, mhi = np.empty((self.n_mono + 1, N)), np.empty((self.n_mono + 1, N))
+        mlo[-1], mhi[-1] = 1.0, 1.0          # the constant monomial (row -1): exactly 1
+        for i, by_k, starts, more in self.factors:
+            plo, phi = np.empty((self.n_mono, N)), np.empty((self.n_mono, N))
             for k, at in by_k:
                 plo[at], phi[at] = pw.power(i, k)
-            tlo[rows], thi[rows] = imul((tlo[rows], thi[rows]), (plo[rows], phi[rows]))
-        acc = (np.zeros(N), np.zeros(N))
-        for t in range(T):
-            acc = iadd(acc, (tlo[t], thi[t]))
-        pw.values[id(self)] = (self, acc)
-        return acc
+            mlo[starts], mhi[starts] = plo[starts], phi[starts]
+            if more.size:
+                mlo[more], mhi[more] = imul((mlo[more], mhi[more]), (plo[more], phi[more]))
+        tlo, thi = imul((self.c[0], self.c[1]), (mlo[self.term_mono], mhi[self.term_mono]))
+        ends = []
+        with np.errstate(invalid="ignore", over="ignore"):
+            for t, sign in ((tlo, -1.0), (thi, 1.0)):
+                S = np.add.reduceat(t, self.starts, axis=0)
+                A = np.add.reduceat(np.abs(t), self.starts, axis=0)
+                E = up(up(A * self.bound) + self.count[:, None] * ETA)
+                end = np.where(self.single, S, down(S - E) if sign < 0 else up(S + E))
+                ends.append(np.where(np.isfinite(A) & np.isfinite(end), end, sign * INF))
+        for j, q in enumerate(self.full):
+            if not have(q):
+                pw.values[id(q)] = (q, (ends[0][j], ends[1][j]))

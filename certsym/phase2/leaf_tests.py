@@ -21,7 +21,7 @@ from fractions import Fraction
 import numpy as np
 
 from certsym.errors import CertsymError
-from certsym.phase2.intervals import IntervalPoly, Powers, down, float_down, float_up, iadd, imul, midpoints, up
+from certsym.phase2.intervals import IntervalPoly, PolyBatch, Powers, down, float_down, float_up, iadd, imul, midpoints, up
 from certsym.phase2.network_bounds import WeightBox, network_jacobian, network_range
 from certsym.poly import polynomial as P
 
@@ -54,6 +54,11 @@ class LeafTests:
         self.lie = [IntervalPoly(g) for g in lie_ineqs]
         self.target = target
         self.n = n
+        # the polynomials each test evaluates on the same boxes, computed together
+        self.batch_B = PolyBatch([self.B, *self.dB, *self.lie])
+        self.batch_parts = PolyBatch([*self.dB, *self.F0, *self.F1])
+        self.batch_mv = PolyBatch([*self.dB, *self.F0, *self.F1, *(q for row in self.ddB for q in row),
+                                   *(q for row in self.dF0 for q in row), *(q for row in self.dF1 for q in row)])
 
     def B_range(self, lo, hi, X: Powers | None = None):
         """B over the boxes: the natural extension intersected with the mean-value form
@@ -70,6 +75,7 @@ class LeafTests:
     def affine_parts(self, lo, hi, X: Powers | None = None):
         """a = sum_i dB_i * (F0_i + R0_i), b = sum_i dB_i * (F1_i + R1_i) as intervals."""
         X = Powers(lo, hi) if X is None else X
+        self.batch_parts.fill(X)
         N = lo.shape[0]
         a = (np.zeros(N), np.zeros(N))
         b = (np.zeros(N), np.zeros(N))
@@ -88,6 +94,7 @@ class LeafTests:
         dB/dx_i dF0_i/dx_k), db/dx_k likewise with F1, R1 (docs/CERTIFICATE.md)."""
         N = lo.shape[0]
         X = Powers(lo, hi)
+        self.batch_mv.fill(X)
         c = midpoints(lo, hi)
         ac, bc = self.affine_parts(c, c)
         g = iadd(ac, imul(bc, network_range(bnn, W, c, c)))
@@ -113,6 +120,7 @@ class LeafTests:
         N = lo.shape[0]
         code = np.zeros(N, np.int64)
         X = Powers(lo, hi)     # B, its gradient and the Lie inequalities share the powers
+        self.batch_B.fill(X)
         Blo, Bhi = self.B_range(lo, hi, X)
         code[Blo > SAFETY] = 1
         code[(code == 0) & (Bhi < -SAFETY)] = 2
