@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from certsym import executor, progress
+from certsym.checker.cover import no_gc
 from certsym.errors import CertsymError
 from certsym.phase2.intervals import float_down, float_up
 from certsym.phase2.leaf_tests import LeafTests
@@ -99,7 +100,14 @@ def _graft(tree: list, subtrees: list) -> list:
 def _grow(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at) -> _Grown:
     """The subtrees of the boxes [lo, hi] (depths dep), breadth first, while the boxes tested
     stay within `budget` and no box passes max_depth: the first level that would exceed the
-    budget (or, with stop_at, that has stop_at boxes) is left open, untested."""
+    budget (or, with stop_at, that has stop_at boxes) is left open, untested. Python's cycle
+    collector is paused meanwhile (the trees are many small tuples and dicts, no cycles; its
+    full collections had taken a quarter of the bicycle's cover)."""
+    with no_gc():
+        return _grow_tree(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at)
+
+
+def _grow_tree(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at) -> _Grown:
     n0 = lo.shape[0]
     ids = np.arange(n0, dtype=np.int64)
     reason, split = {}, {}
