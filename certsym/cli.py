@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from certsym import checker
+from certsym import checker, memory
 from certsym.checker.network import decimal_down
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
@@ -445,6 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    memory.tune_allocator()   # the covers' arrays reuse the heap (performance only)
     try:
         return args.func(args)
     except NotCertified as exc:
