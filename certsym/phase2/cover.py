@@ -49,7 +49,8 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
                 max_depth: int = 40, runner=None) -> Cover:
     """Adaptive k-d tree; split the widest side (relative to the root) at its midpoint. Grown
     breadth first here until a level has SPREAD_BOXES boxes to test; from then on in rounds:
-    the open (untested) boxes in fixed groups of GROUP_BOXES through the run's executor, each
+    the open (untested) boxes in fixed groups of at most GROUP_BOXES (every G-th box) through
+    the run's executor, each
     group grown with its share (by boxes) of the budget left, until none is open, or the
     budget cannot test the open boxes (as breadth first: the cover is incomplete when a
     level's boxes would exceed max_boxes), or a box would exceed max_depth. Each box's subtree
@@ -65,16 +66,26 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     lo, hi, dep, too_deep = g.open_lo, g.open_hi, g.open_depth, g.too_deep
     while lo.shape[0] and not too_deep and tested + lo.shape[0] <= max_boxes:
         n, left = lo.shape[0], max_boxes - tested
-        chunks = [(lo[i:i + GROUP_BOXES], hi[i:i + GROUP_BOXES], dep[i:i + GROUP_BOXES], width0,
-                   (left * min(GROUP_BOXES, n - i)) // n, max_depth) for i in range(0, n, GROUP_BOXES)]
+        # group g takes the open boxes g, g + G, g + 2G, ... (G groups): neighbouring boxes, whose
+        # subtrees are alike (deep near B's zero set), go to different groups
+        G = -(-n // GROUP_BOXES)
+        groups = [np.arange(g, n, G) for g in range(G)]
+        chunks = [(lo[k], hi[k], dep[k], width0, (left * len(k)) // n, max_depth) for k in groups]
         progress.detail(f"cover: {tested} boxes tested, {n} open in {len(chunks)} groups of subtrees")
         parts = (runner or executor.current()).map(grow_chunk, (tests, bnn, W), chunks)
-        tree = _graft(tree, [t for part in parts for t in part.trees])
+        subtrees, opened = [None] * n, [None] * n   # per open box: its subtree, its open boxes
+        for k, part in zip(groups, parts):
+            at = np.cumsum([0] + [sum(node is None for node in t) for t in part.trees])
+            for j, (box, t) in enumerate(zip(k, part.trees)):
+                subtrees[box], opened[box] = t, slice(at[j], at[j + 1])
+        tree = _graft(tree, subtrees)
         leaves += sum(part.leaves for part in parts)
         tested += sum(part.tested for part in parts)
         levels += [p for part in parts for p in part.level_points]
-        lo, hi = np.vstack([part.open_lo for part in parts]), np.vstack([part.open_hi for part in parts])
-        dep = np.concatenate([part.open_depth for part in parts])
+        part_of = {box: part for k, part in zip(groups, parts) for box in k.tolist()}
+        lo = np.vstack([part_of[b].open_lo[opened[b]] for b in range(n)])
+        hi = np.vstack([part_of[b].open_hi[opened[b]] for b in range(n)])
+        dep = np.concatenate([part_of[b].open_depth[opened[b]] for b in range(n)])
         too_deep = any(part.too_deep for part in parts)
     if lo.shape[0]:
         return Cover(root, [], leaves, False, np.stack([lo, hi], 2))
