@@ -484,15 +484,18 @@ def test_no_lie_bounding_box_rejects(cert):
 
 def test_interval_polynomial_encloses_exact_values():
     """PolySet (polynomials evaluated together, each monomial's range once, the coefficients
-    aligned once): every value encloses its polynomial's exact values on the box, and equals
-    idot over the (monomial range, coefficient) pairs."""
+    aligned once, a constant or zero polynomial computed once): every value encloses its
+    polynomial's exact values on the box, and equals idot over the (monomial range,
+    coefficient) pairs of its terms."""
     rng = random.Random(3)
     ctx = flint.fmpq_mpoly_ctx.get(("x", 2), "degrevlex")
     for trial in range(20):
         pw, polys, compiled = kernel.Powers(), [], []
-        for _ in range(3):
+        constant = {(0, 0): Fraction(rng.randint(-9, 9), rng.choice([3, 7, 2**40 + 1]))}
+        for k in range(5):
             terms = {(i, j): Fraction(rng.randint(-9, 9), rng.choice([1, 3, 7, 10, 2**40 + 1]))
                      for i in range(5) for j in range(5) if i + j <= 5 and rng.random() < 0.6}
+            terms = constant if k == 1 else {} if k == 3 else terms
             polys.append(terms)
             compiled.append(kernel.iv_poly(ctx.from_dict({m: flint.fmpq(c.numerator, c.denominator)
                                                           for m, c in terms.items() if c}), pw))
@@ -502,11 +505,19 @@ def test_interval_polynomial_encloses_exact_values():
             box.append((a, a + Fraction(rng.randint(0, 30), rng.choice([7, 10, 3]))))
         X = [arithmetic.span_interval(a, b) for a, b in box]
         ps = kernel.PolySet(compiled)
-        values, M = ps(pw.compute(X)), ps.ranges(pw.compute(X))
+        powers = pw.compute(X)
+        values = ps(powers)
+        assert len(ps.const) >= 2 and len(values) == len(compiled)
+
+        def monomial(slots):
+            t = arithmetic.ONE if not slots else powers[slots[0]]
+            for s_ in slots[1:]:
+                t = arithmetic.imul(t, powers[s_])
+            return t
         points = list(itertools.product(*box))
         points += [tuple(a + (b - a) * Fraction(rng.randint(0, 16), 16) for a, b in box) for _ in range(10)]
-        for terms, col, value in zip(polys, ps.dot.cols, values):
-            assert value == kernel.idot(arithmetic.ZERO, [(M[r], c) for r, c in col])
+        for terms, comp, value in zip(polys, compiled, values, strict=True):
+            assert value == kernel.idot(arithmetic.ZERO, [(monomial(slots), c) for c, slots in comp])
             lo, hi = (arithmetic.frac(e) for e in value)
             for x in points:
                 v = sum(c * x[0] ** i * x[1] ** j for (i, j), c in terms.items())

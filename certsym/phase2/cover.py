@@ -50,8 +50,8 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     """Adaptive k-d tree; split the widest side (relative to the root) at its midpoint. Grown
     breadth first here until a level has SPREAD_BOXES boxes to test; from then on in rounds:
     the open (untested) boxes in fixed groups of at most GROUP_BOXES (every G-th box) through
-    the run's executor, each
-    group grown with its share (by boxes) of the budget left, until none is open, or the
+    the run's executor, each group grown with its share (by boxes) of the budget left, until
+    none is open, or the
     budget cannot test the open boxes (as breadth first: the cover is incomplete when a
     level's boxes would exceed max_boxes), or a box would exceed max_depth. Each box's subtree
     depends on that box alone, and every round on the boxes and constants alone: the cover is
@@ -113,7 +113,7 @@ def _grow(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at) -> _Gr
     stay within `budget` and no box passes max_depth: the first level that would exceed the
     budget (or, with stop_at, that has stop_at boxes) is left open, untested. Python's cycle
     collector is paused meanwhile (the trees are many small tuples and dicts, no cycles; its
-    full collections had taken a quarter of the bicycle's cover)."""
+    full collections had taken about a tenth of the bicycle's cover)."""
     with no_gc():
         return _grow_tree(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at)
 
