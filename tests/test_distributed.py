@@ -115,10 +115,11 @@ def test_claims_checked_beside_the_cluster_give_the_reasons_of_one_process(cert,
 
 
 def test_remainder_claims_on_the_cluster_spend_the_same_work_and_stop_at_the_same_limit(cert, cluster, monkeypatch):
-    """The remainder claims' bisections run on the cluster (models.remainder_task), each given
-    the work spent before it: with the models budget lowered so that the second claim passes
-    it, the cluster and one process give the same reason (the limit, with the same claim named),
-    and with the budget as it is the same verdict and the same work spent."""
+    """The remainder claims' bisections run on the cluster all at once (models.remainder_task,
+    each from no work spent, charged in order afterwards): with the models budget lowered so
+    that the first claim, or only the second, passes it, the cluster and one process give the
+    same reason (the limit, with the same claim named), and with the budget as it is the same
+    verdict and the same work spent."""
     from certsym.checker import limits, models, problem
     P = problem.build(cert)
     P = dataclasses.replace(P, models=P.models * 2)   # dubins_car's one claim with a bisection, twice
@@ -137,17 +138,20 @@ def test_remainder_claims_on_the_cluster_spend_the_same_work_and_stop_at_the_sam
             spent.append(w.used["models"])
         first = next(v for v in spent if v > 0)
         assert first < here.used["models"]          # a second claim needs bisection too
-        monkeypatch.setitem(limits.BUDGETS, "models", ((first + here.used["models"]) / 2,
-                                                       limits.BUDGETS["models"][1]))
-        outcomes = []
-        for executor in (None, ex):
-            try:
-                models.check_models(P, limits.Work(), executor)
-                outcomes.append(None)
-            except limits.Malformed as exc:
-                outcomes.append(str(exc))
-        assert outcomes[0] is not None and outcomes[0] == outcomes[1], outcomes
-        assert "over the checker's limit" in outcomes[0]
+        unit, said = limits.BUDGETS["models"][1], []
+        for budget in (first / 2, (first + here.used["models"]) / 2):
+            monkeypatch.setitem(limits.BUDGETS, "models", (budget, unit))
+            outcomes = []
+            for executor in (None, ex):
+                try:
+                    models.check_models(P, limits.Work(), executor)
+                    outcomes.append(None)
+                except limits.Malformed as exc:
+                    outcomes.append(str(exc))
+            assert outcomes[0] is not None and outcomes[0] == outcomes[1], outcomes
+            assert "over the checker's limit" in outcomes[0]
+            said.append(outcomes[0])
+        assert said[0].split(":")[0] != said[1].split(":")[0], said     # the first claim, then a later one
         assert ex.computed["cluster"] > done
     finally:
         ex.close()
@@ -160,7 +164,7 @@ def test_a_claim_that_stops_the_check_stops_the_cluster_s_leaves(cert, cluster, 
     from certsym.checker import verdict
     from certsym.checker.values import Malformed
 
-    def over_budget(P, work, executor=None):
+    def over_budget(P, work, executor=None, begun=None):
         raise Malformed("dynamics_models[0]: over the checker's limit")
     monkeypatch.setattr(verdict, "check_models", over_budget)
     stopped = []

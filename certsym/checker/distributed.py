@@ -24,6 +24,9 @@ import threading
 
 START_WAIT = 60.0  # seconds map waits for the cluster to start before computing here
 MIN_CHUNKS = 4     # Executor.auto(): maps of fewer chunks run in this process
+# a local cluster's workers do not sample their stacks every 10 ms for dask's profiler (no
+# dashboard here; the bicycle's check on 2 workers: 13.3 -> 13.1 s, 3 interleaved runs)
+_QUIET = {"distributed.worker.profile.enabled": False}
 
 
 def machine_cores() -> int:
@@ -90,7 +93,7 @@ class Executor:
                 # other clusters' threads running, where a child can inherit a held lock
                 method = "fork" if "fork" in multiprocessing.get_all_start_methods() else \
                     dask.config.get("distributed.worker.multiprocessing-method")
-                with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+                with dask.config.set({"distributed.worker.multiprocessing-method": method, **_QUIET}):
                     self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                                 dashboard_address=None, silence_logs=50)
                 self.client = Client(self.cluster)
@@ -163,24 +166,29 @@ class Executor:
                 progress(len(run.results), n)
         return [run.results[i] for i in range(n)]
 
-    def call(self, fn, shared, chunk):
-        """fn(shared, chunk) as one task on the cluster, its arguments sent with it (nothing is
-        broadcast: a broadcast while a worker dies can wait forever), while other maps run
-        there; in this process when there is no cluster, or when dask gives the task up (its
-        workers died) or the cluster is gone. The same answer either way (fn pure)."""
-        if self._alone(1):
-            return fn(shared, chunk)
-        self._begin()
-        self.ready.wait(START_WAIT)
-        client = self.client
-        if client is not None:
-            try:
-                out = client.submit(fn, shared, chunk, pure=False).result()
-                self.computed["cluster"] += 1
-                return out
-            except Exception:
-                pass
-        return self._here(fn, shared, chunk)
+    def calls(self, fn, shared, items: list) -> "Calls":
+        """fn(shared, item) for each item, as one task each on the cluster, all submitted now
+        (their arguments sent with them, nothing broadcast: a broadcast while a worker dies can
+        wait forever), while other maps run there; Calls.result(i) is the i-th answer. In this
+        process when there is no cluster (computed at result(i)), or when dask gives a task up
+        (its workers died) or the cluster is gone. The same answers either way (fn pure)."""
+        futures = None
+        if not self._alone(len(items)):
+            self._begin()
+            self.ready.wait(START_WAIT)
+            client = self.client
+            if client is not None:
+                try:
+                    futures = [client.submit(fn, shared, item, pure=False) for item in items]
+                except Exception:
+                    futures = None
+        return Calls(self, fn, shared, items, futures)
+
+    def start(self) -> None:
+        """Start the cluster now (an Executor.auto() one too: the caller knows that a map of at
+        least MIN_CHUNKS chunks follows)."""
+        if self.parallel:
+            self._begin()
 
     def _here(self, fn, shared, chunk):
         self.computed["here"] += 1
@@ -197,6 +205,31 @@ class Executor:
                     obj.close()
             except Exception:
                 pass
+
+
+class Calls:
+    """The tasks of Executor.calls."""
+
+    def __init__(self, ex: Executor, fn, shared, items: list, futures: list | None):
+        self.ex, self.fn, self.shared, self.items, self.futures = ex, fn, shared, items, futures
+
+    def result(self, i: int):
+        if self.futures is not None:
+            try:
+                out = self.futures[i].result()
+                self.ex.computed["cluster"] += 1
+                return out
+            except Exception:
+                pass
+        return self.ex._here(self.fn, self.shared, self.items[i])
+
+    def cancel(self) -> None:
+        """Give up the tasks not yet answered (their answers are not wanted)."""
+        try:
+            if self.futures is not None and self.ex.client is not None:
+                self.ex.client.cancel([f for f in self.futures if not f.done()])
+        except Exception:
+            pass
 
 
 class Pending:

@@ -1,9 +1,9 @@
 """Taylor-remainder claims (docs/CERTIFICATE.md, "`barrier` claims", MODEL): each model box
 contains the Lie bounding box, and for all x in it f0(x) - F0(x) and f1(x) - F1(x) lie in the
 claimed intervals: exactly when the difference is identically zero, otherwise by interval
-bisection with a mean-value form (verify_range). On a cluster (distributed.py) each bisection
-runs on a worker, one claim at a time and in order, each with the work already spent, so the
-reasons and limits are those of this process alone."""
+bisection with a mean-value form (verify_range). On a cluster (distributed.py) the bisections
+run on the workers, all at once, and their work is charged in order afterwards, so the reasons
+and limits are those of this process alone (check_models)."""
 
 import collections
 
@@ -69,11 +69,10 @@ def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET, work=None
 
 
 def remainder_task(_, job: tuple) -> tuple:
-    """verify_range of one claim, the work spent so far given: (why, error, work spent after),
-    error the message of a limit passed (Malformed), raised again by the caller (pure)."""
-    e, syms, box, lo, hi, what, used = job
+    """verify_range of one claim from no work spent: (why, error, work spent), error the message
+    of a limit passed (Malformed), raised again by the caller (pure)."""
+    e, syms, box, lo, hi, what = job
     work = Work()
-    work.used["models"] = used
     try:
         with no_gc():
             why = verify_range(e, syms, box, lo, hi, work=work, what=what)
@@ -82,34 +81,60 @@ def remainder_task(_, job: tuple) -> tuple:
     return why, None, work.used["models"]
 
 
-def _verify(e, syms, box, lo, hi, work, what: str, executor) -> str | None:
-    """verify_range here, or (a parallel executor) as one task on the cluster: the same answer,
-    the same work spent, the same limit error."""
-    if executor is None or not executor.parallel:
-        return verify_range(e, syms, box, lo, hi, work=work, what=what)
-    why, error, used = executor.call(remainder_task, None, (e, syms, box, lo, hi, what, work.used["models"]))
-    work.used["models"] = used
-    if error is not None:
-        raise Malformed(error)
-    return why
-
-
-def check_models(P: Problem, work, executor=None) -> list:
-    """The remainder claims of every dynamics model (their bisections on the executor, if given:
-    on a cluster the cover's leaves are checked meanwhile)."""
+def _claims(P: Problem) -> list:
+    """Every remainder claim in the certificate's order: (label, reason or None, job or None),
+    job the arguments of a bisection (verify_range) when the difference is not exactly zero."""
     S, out = P.S, []
     for i, m in enumerate(P.models):
         what = f"dynamics_models[{i}] ({m.state})"
         if P.bbox is not None and any(a > c or b < d for (a, b), (c, d) in zip(m.box, P.bbox)):
-            out.append(f"{what}: box does not contain the Lie bounding box {[[str(c), str(d)] for c, d in P.bbox]}")
+            out.append((what, f"{what}: box does not contain the Lie bounding box "
+                              f"{[[str(c), str(d)] for c, d in P.bbox]}", None))
         for part, f, terms, (lo, hi) in (("f0", m.f0, m.terms0, m.R0), ("f1", m.f1, m.terms1, m.R1)):
             d = f - terms_to_expr(terms, S.syms)
             label = f"{what}: {part} - {part.upper()} in [{lo}, {hi}]"
             if sympy.expand(d) == 0:
-                if not lo <= 0 <= hi:
-                    out.append(f"{label} fails: the difference is 0")
+                out.append((label, None if lo <= 0 <= hi else f"{label} fails: the difference is 0", None))
             elif P.bbox is None:
-                out.append(f"{label}: not exact, and the Lie region has no bounding box")
-            elif why := _verify(d, S.syms, m.box, lo, hi, work, label, executor):
-                out.append(f"{label} not verified: {why}")
+                out.append((label, f"{label}: not exact, and the Lie region has no bounding box", None))
+            else:
+                out.append((label, None, (d, S.syms, m.box, lo, hi, label)))
+    return out
+
+
+def begin_models(P: Problem, executor):
+    """On a cluster: every bisection of the remainder claims submitted now, each as its own task
+    from no work spent (check_models charges each claim's work after those before it)."""
+    jobs = [job for _, _, job in _claims(P) if job is not None]
+    return executor.calls(remainder_task, None, jobs)
+
+
+def check_models(P: Problem, work, executor=None, begun=None) -> list:
+    """The remainder claims of every dynamics model, in order. On a cluster (executor, or the
+    tasks of begin_models) the bisections run there, all at once, while the cover's leaves are
+    checked: each from no work spent, then charged to work in order. verify_range spends whole
+    units (exact in floats) and only raises once the budget is passed, so the charge raises
+    exactly when the claim, begun with the work before it, would have passed the budget, and
+    with its message; a claim that passed it from no work would pass it from more."""
+    out, claims = [], _claims(P)
+    if executor is not None and executor.parallel and begun is None:
+        begun = begin_models(P, executor)
+    k = 0
+    try:
+        for label, reason, job in claims:
+            if job is None:
+                why = reason
+            elif begun is None:
+                why = verify_range(*job[:5], work=work, what=label)
+            else:
+                why, error, used = begun.result(k)
+                k += 1
+                if error is not None:
+                    raise Malformed(error)
+                work.spend("models", used, label)
+            if why:
+                out.append(why if job is None else f"{label} not verified: {why}")
+    finally:
+        if begun is not None:
+            begun.cancel()
     return out

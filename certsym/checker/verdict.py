@@ -17,11 +17,11 @@ import time
 from fractions import Fraction
 
 from . import problem, refutation
-from .cover import LeafTests, check_chunk, count_leaves, cover_chunks, cover_reasons
-from .distributed import Executor
+from .cover import CHUNK, LeafTests, check_chunk, count_leaves, cover_chunks, cover_reasons
+from .distributed import MIN_CHUNKS, Executor
 from .files import read_file, read_json
 from .limits import MAX_TOML_BYTES, Work
-from .models import check_models
+from .models import begin_models, check_models
 from .network import check_bayes_index, decimal_down, mass_lower, mass_text, parse_boxes, parse_network
 from .provenance import check_npz, check_system_file
 from .sets import contains_reasons, parse_region
@@ -124,6 +124,14 @@ def _header(cert, info: dict) -> None:
         info["system"] = barrier["system"]["name"]
 
 
+def _leaves(cert) -> int:
+    """The cover leaves the weights section claims (0 if it is malformed: WeightsCheck says why)."""
+    try:
+        return count_leaves(lst(dct(cert["weights"], "weights", ("boxes",))["boxes"], "weights.boxes"))
+    except Malformed:
+        return 0
+
+
 def _check(cert, system_path, reasons: list, info: dict, progress, executor) -> None:
     _header(cert, info)
     work = Work()
@@ -131,13 +139,16 @@ def _check(cert, system_path, reasons: list, info: dict, progress, executor) -> 
     npz = None if system_path is None else check_system_file(cert["barrier"]["system"], system_path, reasons)
     reasons += [r for key, raw, ex in P.regions
                 for r in contains_reasons(parse_region(raw, P.S.n, False, f"barrier.system.{key}"), ex, f"set {key}")]
-    # kernel: on a cluster the cover's leaves are checked while the remainder claims run there
-    # too, one task at a time (models.py), and this process checks the SOS claims
-    early = None
+    # kernel: on a cluster the remainder claims' bisections start there first (all at once,
+    # models.py), the cover's leaves follow, and this process checks the SOS claims meanwhile
+    early = begun = None
     if "weights" in cert and executor is not None and executor.parallel:
+        if executor.lazy and _leaves(cert) >= MIN_CHUNKS * CHUNK:
+            executor.start()       # the leaves' map will start it: start it for the claims already
+        begun = begin_models(P, executor)
         early = WeightsCheck(cert, P, info, work, npz, progress, executor)
     try:
-        reasons += check_models(P, work, executor if early is not None else None)
+        reasons += check_models(P, work, executor if early is not None else None, begun=begun)
         reasons += check_claims(P, cert["barrier"]["claims"], work)
     except BaseException:
         if early is not None:
