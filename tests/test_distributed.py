@@ -226,6 +226,37 @@ def test_cover_on_two_workers_equals_one_process(cert, cluster, monkeypatch):
     assert _nodes(two) == _nodes(whole)
 
 
+def test_groups_grown_as_one_batch_equal_each_group_grown_alone(cert):
+    """cover._grow_groups (the levels of several groups classified together) gives every group
+    exactly what _grow gives it alone: subtrees, leaves, boxes tested, open boxes in order,
+    depths, max_depth stops and level points, with budgets that complete a group, cut it, or
+    stop it before its first level, and with a max_depth that stops every group."""
+    system, bnn = certsym.load_system(ROOT / "examples" / "benchmarks" / "dubins_car.toml")
+    tests = leaf_tests_for(cert, system, cert["weights"]["target"])
+    box = cert["weights"]["boxes"][0]
+    W = weight_box(bnn, lo_vec=[Fraction(v) for v in box["lo"]], hi_vec=[Fraction(v) for v in box["hi"]])
+    root = C.cover_root(system)
+    rlo, rhi = np.array([a for a, _ in root]), np.array([b for _, b in root])
+    w0 = rhi - rlo
+    first = C._grow(tests, bnn, W, rlo[None], rhi[None], np.zeros(1, np.int64), w0, 10**6, 40, 256)
+    lo, hi, dep = first.open_lo, first.open_hi, first.open_depth
+    groups = [np.arange(k, len(lo), 5) for k in range(5)]
+    full = [C._grow(tests, bnn, W, lo[k], hi[k], dep[k], w0, 10**6, 40, None).tested for k in groups]
+    cut = [10**6, full[1] // 2, 0, full[3] - 1, full[4] // 3]
+    seen = set()
+    for budgets, max_depth in (([10**6] * 5, 40), (cut, 40), ([10**6] * 5, int(dep.max()) + 3)):
+        alone = [C._grow(tests, bnn, W, lo[k], hi[k], dep[k], w0, b, max_depth, None) for k, b in zip(groups, budgets)]
+        batch = C._grow_groups(tests, bnn, W, [(lo[k], hi[k], dep[k], b) for k, b in zip(groups, budgets)], w0, max_depth)
+        for a, b in zip(alone, batch, strict=True):
+            assert (a.trees, a.leaves, a.tested, a.too_deep) == (b.trees, b.leaves, b.tested, b.too_deep)
+            for f in ("open_lo", "open_hi", "open_depth"):
+                assert np.array_equal(getattr(a, f), getattr(b, f)), f
+            assert len(a.level_points) == len(b.level_points)
+            assert all(np.array_equal(p, q) for p, q in zip(a.level_points, b.level_points))
+            seen.add((len(a.open_lo) > 0, a.too_deep))
+    assert seen >= {(False, False), (True, False), (True, True)}, seen    # complete, cut, too deep
+
+
 def test_union_search_on_two_workers_equals_one_process(cluster, monkeypatch):
     """The weight-space union (slabs verified BATCH at a time through the executor, each cover
     built whole in the process that runs it): the same slabs tested, with the same verdicts

@@ -10,6 +10,7 @@ import numpy as np
 
 from certsym import executor, progress
 from certsym.checker.cover import no_gc
+from certsym.checker.distributed import MIN_CHUNKS
 from certsym.errors import CertsymError
 from certsym.phase2.intervals import float_down, float_up
 from certsym.phase2.leaf_tests import LeafTests
@@ -18,7 +19,7 @@ from certsym.poly import polynomial as P
 
 
 SPREAD_BOXES = 2048  # from the first level with this many boxes to test, subtrees are handed out
-GROUP_BOXES = 1024   # boxes per group of subtrees (fixed: the groups do not depend on the workers)
+GROUP_BOXES = 256   # boxes per group of subtrees (fixed: the groups do not depend on the workers)
 
 
 @dataclass
@@ -50,8 +51,8 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     """Adaptive k-d tree; split the widest side (relative to the root) at its midpoint. Grown
     breadth first here until a level has SPREAD_BOXES boxes to test; from then on in rounds:
     the open (untested) boxes in fixed groups of at most GROUP_BOXES (every G-th box) through
-    the run's executor, each group grown with its share (by boxes) of the budget left, until
-    none is open, or the
+    the run's executor (in chunks of groups, each chunk's groups grown as one batch), each
+    group grown with its share (by boxes) of the budget left, until none is open, or the
     budget cannot test the open boxes (as breadth first: the cover is incomplete when a
     level's boxes would exceed max_boxes), or a box would exceed max_depth. Each box's subtree
     depends on that box alone, and every round on the boxes and constants alone: the cover is
@@ -70,9 +71,20 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
         # subtrees are alike (deep near B's zero set), go to different groups
         G = -(-n // GROUP_BOXES)
         groups = [np.arange(g, n, G) for g in range(G)]
-        chunks = [(lo[k], hi[k], dep[k], width0, (left * len(k)) // n, max_depth) for k in groups]
-        progress.detail(f"cover: {tested} boxes tested, {n} open in {len(chunks)} groups of subtrees")
-        parts = (runner or executor.current()).map(grow_chunk, (tests, bnn, W), chunks)
+        budgets = [(left * len(k)) // n for k in groups]
+        ex = runner or executor.current()
+        # kernel: the groups go out in K chunks, each grown as one batch (_grow_groups: the same
+        # subtrees as group by group); K depends on the executor, the groups do not
+        K = min(G, max(MIN_CHUNKS, ex.capacity)) if ex.parallel else 1
+        shares = [list(range(c, G, K)) for c in range(K)]
+        chunks = [([(lo[groups[g]], hi[groups[g]], dep[groups[g]], budgets[g]) for g in share], width0, max_depth)
+                  for share in shares]
+        progress.detail(f"cover: {tested} boxes tested, {n} open in {G} groups of subtrees")
+        grown = ex.map(grow_chunk, (tests, bnn, W), chunks)
+        parts = [None] * G
+        for share, got in zip(shares, grown):
+            for g, part in zip(share, got):
+                parts[g] = part
         subtrees, opened = [None] * n, [None] * n   # per open box: its subtree, its open boxes
         for k, part in zip(groups, parts):
             at = np.cumsum([0] + [sum(node is None for node in t) for t in part.trees])
@@ -92,11 +104,13 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     return Cover(root, tree, leaves, True, level_points=np.vstack(levels))
 
 
-def grow_chunk(shared: tuple, chunk: tuple) -> _Grown:
-    """One group of subtrees grown within its budget (pure: the same answer wherever it runs)."""
+def grow_chunk(shared: tuple, chunk: tuple) -> list:
+    """Groups of subtrees, each grown within its budget, as one batch (pure: the same answer
+    wherever it runs): [_Grown per group]."""
     tests, bnn, W = shared
-    lo, hi, dep, width0, budget, max_depth = chunk
-    return _grow(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, None)
+    groups, width0, max_depth = chunk
+    with no_gc():
+        return _grow_groups(tests, bnn, W, groups, width0, max_depth)
 
 
 def _graft(tree: list, subtrees: list) -> list:
@@ -152,8 +166,16 @@ def _grow_tree(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at) -
         lo, hi = np.vstack([lo, right_lo]), np.vstack([left_hi, hi])
         ids, dep = np.concatenate([child, child + 1]), np.concatenate([dep, dep]) + 1
     open_at = {int(i): k for k, i in enumerate(ids.tolist())} if lo.shape[0] else {}
-    trees, order = [], []
-    for r in range(n0):
+    trees, perm, _ = _trees(range(n0), split, reason, open_at)
+    return _Grown(trees, len(reason), total, lo[perm], hi[perm], dep[perm], too_deep,
+                  [p for p in level if len(p)] or [np.zeros((0, len(width0)))])
+
+
+def _trees(roots, split: dict, reason: dict, open_at: dict) -> tuple:
+    """(preorder nodes per root, None for an open box; the open boxes' indices in that order;
+    leaves) of the split tree below the roots."""
+    trees, order, leaves = [], [], 0
+    for r in roots:
         nodes, stack = [], [r]
         while stack:
             node = stack.pop()
@@ -167,10 +189,85 @@ def _grow_tree(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at) -
                 order.append(open_at[node])
             else:
                 nodes.append(("l", reason[node]))
+                leaves += 1
         trees.append(nodes)
-    perm = np.array(order, dtype=np.int64)
-    return _Grown(trees, len(reason), total, lo[perm], hi[perm], dep[perm], too_deep,
-                  [p for p in level if len(p)] or [np.zeros((0, len(width0)))])
+    return trees, np.array(order, dtype=np.int64), leaves
+
+
+def _grow_groups(tests, bnn, W, groups: list, width0, max_depth) -> list:
+    """_grow_tree(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, None) of every group
+    (lo, hi, dep, budget), the levels of all groups classified together: the same _Grown per
+    group. Each box's test depends on that box alone; within a group the boxes stay in
+    _grow_tree's order (left children, then right children; a group's boxes are picked by
+    masks, which keep that order), and a group stops
+    (its budget, max_depth) exactly where _grow_tree stops, its boxes then left open."""
+    n_groups = len(groups)
+    lo = np.vstack([g[0] for g in groups])
+    hi = np.vstack([g[1] for g in groups])
+    dep = np.concatenate([g[2] for g in groups])
+    gid = np.concatenate([np.full(len(g[0]), k, np.int64) for k, g in enumerate(groups)])
+    budget = np.array([g[3] for g in groups], np.int64)
+    roots = np.cumsum([0] + [len(g[0]) for g in groups])
+    ids = np.arange(len(lo), dtype=np.int64)
+    reason, split, levels = {}, {}, [[] for _ in range(n_groups)]
+    total, too_deep = np.zeros(n_groups, np.int64), [False] * n_groups
+    opened = [None] * n_groups           # per group: its open boxes (lo, hi, dep, ids), once it stops
+    next_id = len(lo)
+
+    def close(stop, deep: bool) -> None:   # the groups in stop leave their boxes open
+        nonlocal lo, hi, dep, ids, gid
+        for k in np.flatnonzero(stop):
+            at = gid == k
+            opened[k] = (lo[at], hi[at], dep[at], ids[at])
+            too_deep[k] = deep
+        keep = ~stop[gid]
+        lo, hi, dep, ids, gid = lo[keep], hi[keep], dep[keep], ids[keep], gid[keep]
+
+    while lo.shape[0]:
+        count = np.bincount(gid, minlength=n_groups)
+        close((count > 0) & (total + count > budget), False)
+        if not lo.shape[0]:
+            break
+        total += np.bincount(gid, minlength=n_groups)
+        progress.detail(f"cover level {int(dep.max())}: {int(total.sum())} boxes tested, {lo.shape[0]} to test")
+        code = tests.classify(bnn, W, lo, hi)
+        done = code != 0
+        cond = code == 3
+        for k in np.unique(gid[cond]):
+            at = cond & (gid == k)
+            levels[k].append((lo[at] + hi[at]) / 2)
+        for k in np.flatnonzero(done):
+            reason[int(ids[k])] = int(code[k])
+        lo, hi, ids, dep, gid = lo[~done], hi[~done], ids[~done], dep[~done], gid[~done]
+        if not lo.shape[0]:
+            break
+        deep = np.zeros(n_groups, bool)
+        deep[gid[dep + 1 > max_depth]] = True
+        close(deep, True)
+        if not lo.shape[0]:
+            break
+        axis = np.argmax((hi - lo) / width0, axis=1)
+        rows = np.arange(lo.shape[0])
+        at = (lo[rows, axis] + hi[rows, axis]) / 2
+        left_hi, right_lo = hi.copy(), lo.copy()
+        left_hi[rows, axis] = at
+        right_lo[rows, axis] = at
+        child = next_id + 2 * rows
+        for k in range(lo.shape[0]):
+            split[int(ids[k])] = (int(axis[k]), float(at[k]), int(child[k]), int(child[k]) + 1)
+        next_id += 2 * lo.shape[0]
+        # within each group: its left children, then its right children (_grow_tree's order)
+        lo, hi = np.vstack([lo, right_lo]), np.vstack([left_hi, hi])
+        ids, dep, gid = np.concatenate([child, child + 1]), np.concatenate([dep, dep]) + 1, np.concatenate([gid, gid])
+    out = []
+    for k in range(n_groups):
+        olo, ohi, odep, oids = opened[k] if opened[k] is not None else (np.zeros((0, lo.shape[1])), np.zeros((0, lo.shape[1])),
+                                                                          np.zeros(0, np.int64), np.zeros(0, np.int64))
+        open_at = {int(i): j for j, i in enumerate(oids.tolist())}
+        trees, perm, leaves = _trees(range(roots[k], roots[k + 1]), split, reason, open_at)
+        out.append(_Grown(trees, leaves, int(total[k]), olo[perm], ohi[perm], odep[perm], too_deep[k],
+                          [p for p in levels[k] if len(p)] or [np.zeros((0, len(width0)))]))
+    return out
 
 
 def reason_name(code: int, target: str) -> str:
