@@ -19,7 +19,9 @@ from certsym.poly import polynomial as P
 
 
 SPREAD_BOXES = 2048  # from the first level with this many boxes to test, subtrees are handed out
-GROUP_BOXES = 256   # boxes per group of subtrees (fixed: the groups do not depend on the workers)
+GROUP_BOXES = 1024   # boxes per group of subtrees at most (fixed: the groups do not depend on the workers)
+CLASSIFY_BOXES = 4096  # a batch's level is classified in slices of at most this many boxes
+GROUP_MULTIPLE = 4   # the groups of a round come in multiples of this, so 2 or 4 workers share them evenly
 
 
 @dataclass
@@ -69,7 +71,7 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
         n, left = lo.shape[0], max_boxes - tested
         # group g takes the open boxes g, g + G, g + 2G, ... (G groups): neighbouring boxes, whose
         # subtrees are alike (deep near B's zero set), go to different groups
-        G = -(-n // GROUP_BOXES)
+        G = GROUP_MULTIPLE * -(-n // (GROUP_MULTIPLE * GROUP_BOXES))
         groups = [np.arange(g, n, G) for g in range(G)]
         budgets = [(left * len(k)) // n for k in groups]
         ex = runner or executor.current()
@@ -230,7 +232,12 @@ def _grow_groups(tests, bnn, W, groups: list, width0, max_depth) -> list:
             break
         total += np.bincount(gid, minlength=n_groups)
         progress.detail(f"cover level {int(dep.max())}: {int(total.sum())} boxes tested, {lo.shape[0]} to test")
-        code = tests.classify(bnn, W, lo, hi)
+        # kernel: classified in slices of at most CLASSIFY_BOXES (each box's code depends on it
+        # alone): whole levels of a batch were slower (the bicycle's union search: 20 -> 24-29 s,
+        # with 3-9 times the system time: fresh pages for the larger arrays), and so were slices
+        # of 1024 or 2048 (more calls)
+        code = np.concatenate([tests.classify(bnn, W, lo[i:i + CLASSIFY_BOXES], hi[i:i + CLASSIFY_BOXES])
+                               for i in range(0, lo.shape[0], CLASSIFY_BOXES)])
         done = code != 0
         cond = code == 3
         for k in np.unique(gid[cond]):
