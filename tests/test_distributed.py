@@ -208,8 +208,8 @@ def test_a_map_begun_early_is_the_map_and_stops_when_given_up(cluster):
 
 
 def test_cover_on_two_workers_equals_one_process(cert, cluster, monkeypatch):
-    """The generator's cover handed out as groups of 8 subtrees from the first level of 64
-    boxes, on the cluster: the same nodes and level points as in one process with the same
+    """The generator's cover handed out as groups of at most 8 subtrees from the first level of
+    64 boxes, in a chunk per worker, on the cluster: the same nodes and level points as in one process with the same
     grouping, and the same nodes as without groups (each box's subtree depends on it alone)."""
     whole = _cover(cert, "dubins_car")
     monkeypatch.setattr(C, "GROUP_BOXES", 8)
@@ -220,7 +220,7 @@ def test_cover_on_two_workers_equals_one_process(cert, cluster, monkeypatch):
         real = ex.map
         monkeypatch.setattr(ex, "map", lambda *a, **k: calls.append(len(a[2])) or real(*a, **k))
         two, cut_two = _cover(cert, "dubins_car"), _cover(cert, "dubins_car", 1200)
-    assert calls and max(calls) > 2, calls           # subtrees were handed out in groups
+    assert calls and max(calls) == 2, calls          # subtrees handed out, one chunk of groups per worker
     assert two == one
     assert isinstance(cut_one[0], int) and cut_two == cut_one   # cut by the budget: the same open boxes
     assert _nodes(two) == _nodes(whole)

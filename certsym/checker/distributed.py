@@ -184,6 +184,14 @@ class Executor:
                     futures = None
         return Calls(self, fn, shared, items, futures)
 
+    def threads(self) -> int:
+        """The cluster's worker threads (waiting up to START_WAIT for its start); 1 without a
+        cluster: this process alone, or an Executor.auto() one that no map has started yet."""
+        if not self.parallel or (self.lazy and not self.starting):
+            return 1
+        self.ready.wait(START_WAIT)
+        return max(1, self.capacity // 2) if self.client is not None else 1
+
     def start(self) -> None:
         """Start the cluster now (an Executor.auto() one too: the caller knows that a map of at
         least MIN_CHUNKS chunks follows)."""

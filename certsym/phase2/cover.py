@@ -10,7 +10,6 @@ import numpy as np
 
 from certsym import executor, progress
 from certsym.checker.cover import no_gc
-from certsym.checker.distributed import MIN_CHUNKS
 from certsym.errors import CertsymError
 from certsym.phase2.intervals import float_down, float_up
 from certsym.phase2.leaf_tests import LeafTests
@@ -75,9 +74,11 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
         groups = [np.arange(g, n, G) for g in range(G)]
         budgets = [(left * len(k)) // n for k in groups]
         ex = runner or executor.current()
-        # kernel: the groups go out in K chunks, each grown as one batch (_grow_groups: the same
-        # subtrees as group by group); K depends on the executor, the groups do not
-        K = min(G, max(MIN_CHUNKS, ex.capacity)) if ex.parallel else 1
+        # kernel: the groups go out in K chunks, one per worker thread, each grown as one batch
+        # (_grow_groups: the same subtrees as group by group); K depends on the executor, the
+        # groups do not. (The bicycle on 2 workers: 0.86-0.92 s with 2 chunks, 0.95-1.1 s with
+        # 4: a worker's result was fetched while it computed its next chunk.)
+        K = min(G, ex.threads())
         shares = [list(range(c, G, K)) for c in range(K)]
         chunks = [([(lo[groups[g]], hi[groups[g]], dep[groups[g]], budgets[g]) for g in share], width0, max_depth)
                   for share in shares]
