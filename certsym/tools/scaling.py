@@ -86,6 +86,29 @@ def time_union(cert: dict, toml: Path, workers: int, scheduler: str | None = Non
         return time.perf_counter() - t0, len(section["boxes"]) - 1
 
 
+def time_stages(cert: Path, toml: Path, workers: int, scheduler: str | None = None) -> tuple:
+    """time_covers and time_union in a fresh process (`python -m certsym.tools.scaling`, with
+    the command line's allocator settings), as time_check is: timed in this process, the
+    cover stage of one setting drifted from round to round with what the process had done
+    before (1.32, 1.5, 1.78 s)."""
+    cmd = [sys.executable, "-m", "certsym.tools.scaling", str(cert), str(toml), str(workers)] + ([scheduler] if scheduler else [])
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise CertsymError(f"{cert.name}: timing the cover stages failed ({r.stderr.strip()[-300:]})")
+    return tuple(json.loads(r.stdout.strip().splitlines()[-1]))
+
+
+def _stages_main(argv: list) -> None:
+    from certsym.memory import tune_allocator  # noqa: PLC0415
+    tune_allocator()
+    cert_path, toml, workers = Path(argv[0]), Path(argv[1]), int(argv[2])
+    sched = argv[3] if len(argv) > 3 else None
+    cert = json.loads(cert_path.read_text())
+    t_start, t_cover, leaves = time_covers(cert, toml, workers, sched)
+    t_union, kept = time_union(cert, toml, workers, sched)
+    print(json.dumps([t_start, t_cover, leaves, t_union, kept]))
+
+
 REPEAT = 3   # rounds; the settings alternate within a round and each figure is the median
 
 
@@ -102,8 +125,7 @@ def run(layout, scheduler: str | None = None, log=print, repeat: int = REPEAT) -
             label = _label(workers, sched)
             log(f"scaling: {name}, {label}, round {round_ + 1} of {repeat}: check, then the cover stage")
             t_check, verdict = time_check(cert_path, workers, sched)
-            t_start, t_cover, leaves = time_covers(cert, layout.toml(name), workers, sched)
-            t_union, kept = time_union(cert, layout.toml(name), workers, sched)
+            t_start, t_cover, leaves, t_union, kept = time_stages(cert_path, layout.toml(name), workers, sched)
             runs[k].append((t_check, verdict, t_start, t_cover, leaves, t_union, kept))
     rows = []
     for k, (workers, sched) in enumerate(settings):
@@ -150,3 +172,7 @@ def write(result: dict, layout) -> None:
     certificate.atomic_write_text(layout.results / "scaling.md", text)
     if layout.readme is not None and BEGIN in layout.readme.read_text():
         update_readme(text, layout.readme, BEGIN, END)
+
+
+if __name__ == "__main__":
+    _stages_main(sys.argv[1:])
