@@ -19,6 +19,7 @@ from certsym.errors import CertsymError
 from certsym.io import certificate
 from certsym.io.controller import BNN
 from certsym.io.system import load_system
+from certsym.memory import tune_allocator
 from certsym.phase2.cover import build_cover, cover_root
 from certsym.phase2.network_bounds import weight_box
 from certsym.phase2.section import extend_weights, leaf_tests_for
@@ -99,7 +100,6 @@ def time_stages(cert: Path, toml: Path, workers: int, scheduler: str | None = No
 
 
 def _stages_main(argv: list) -> None:
-    from certsym.memory import tune_allocator  # noqa: PLC0415
     tune_allocator()
     cert_path, toml, workers = Path(argv[0]), Path(argv[1]), int(argv[2])
     sched = argv[3] if len(argv) > 3 else None
