@@ -228,9 +228,11 @@ def test_cover_on_two_workers_equals_one_process(cert, cluster, monkeypatch):
 
 def test_groups_grown_as_one_batch_equal_each_group_grown_alone(cert):
     """cover._grow_groups (the levels of several groups classified together) gives every group
-    exactly what _grow gives it alone: subtrees, leaves, boxes tested, open boxes in order,
+    exactly what it gives that group alone: subtrees, leaves, boxes tested, open boxes in order,
     depths, max_depth stops and level points, with budgets that complete a group, cut it, or
-    stop it before its first level, and with a max_depth that stops every group."""
+    stop it before its first level, and with a max_depth that stops every group; and a group
+    stops where breadth first must: within its budget, with the next level over it, or at the
+    first level a box would pass max_depth."""
     system, bnn = certsym.load_system(ROOT / "examples" / "benchmarks" / "dubins_car.toml")
     tests = leaf_tests_for(cert, system, cert["weights"]["target"])
     box = cert["weights"]["boxes"][0]
@@ -254,6 +256,12 @@ def test_groups_grown_as_one_batch_equal_each_group_grown_alone(cert):
             assert len(a.level_points) == len(b.level_points)
             assert all(np.array_equal(p, q) for p, q in zip(a.level_points, b.level_points))
             seen.add((len(a.open_lo) > 0, a.too_deep))
+        for a, b in zip(alone, budgets):
+            assert a.tested <= b
+            if len(a.open_lo) and not a.too_deep:          # cut: the open level does not fit
+                assert a.tested + len(a.open_lo) > b
+            if a.too_deep:                                 # stopped at the first level too deep
+                assert (a.open_depth + 1 > max_depth).any() and (a.open_depth <= max_depth).all()
     assert seen >= {(False, False), (True, False), (True, True)}, seen    # complete, cut, too deep
 
 

@@ -136,42 +136,7 @@ def _grow(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at) -> _Gr
 
 
 def _grow_tree(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at) -> _Grown:
-    n0 = lo.shape[0]
-    ids = np.arange(n0, dtype=np.int64)
-    reason, split = {}, {}
-    next_id, total, level, too_deep = n0, 0, [], False
-    while lo.shape[0]:
-        if total + lo.shape[0] > budget or (stop_at is not None and lo.shape[0] >= stop_at):
-            break
-        total += lo.shape[0]
-        progress.detail(f"cover level {int(dep.max())}: {total} boxes tested, {lo.shape[0]} to test")
-        code = tests.classify(bnn, W, lo, hi)
-        done = code != 0
-        level.append((lo[code == 3] + hi[code == 3]) / 2)
-        for k in np.flatnonzero(done):
-            reason[int(ids[k])] = int(code[k])
-        lo, hi, ids, dep = lo[~done], hi[~done], ids[~done], dep[~done]
-        if not lo.shape[0]:
-            break
-        too_deep = bool((dep + 1 > max_depth).any())
-        if too_deep:
-            break
-        axis = np.argmax((hi - lo) / width0, axis=1)
-        rows = np.arange(lo.shape[0])
-        at = (lo[rows, axis] + hi[rows, axis]) / 2
-        left_hi, right_lo = hi.copy(), lo.copy()
-        left_hi[rows, axis] = at
-        right_lo[rows, axis] = at
-        child = next_id + 2 * rows
-        for k in range(lo.shape[0]):
-            split[int(ids[k])] = (int(axis[k]), float(at[k]), int(child[k]), int(child[k]) + 1)
-        next_id += 2 * lo.shape[0]
-        lo, hi = np.vstack([lo, right_lo]), np.vstack([left_hi, hi])
-        ids, dep = np.concatenate([child, child + 1]), np.concatenate([dep, dep]) + 1
-    open_at = {int(i): k for k, i in enumerate(ids.tolist())} if lo.shape[0] else {}
-    trees, perm, _ = _trees(range(n0), split, reason, open_at)
-    return _Grown(trees, len(reason), total, lo[perm], hi[perm], dep[perm], too_deep,
-                  [p for p in level if len(p)] or [np.zeros((0, len(width0)))])
+    return _grow_groups(tests, bnn, W, [(lo, hi, dep, budget)], width0, max_depth, stop_at)[0]
 
 
 def _trees(roots, split: dict, reason: dict, open_at: dict) -> tuple:
@@ -197,13 +162,13 @@ def _trees(roots, split: dict, reason: dict, open_at: dict) -> tuple:
     return trees, np.array(order, dtype=np.int64), leaves
 
 
-def _grow_groups(tests, bnn, W, groups: list, width0, max_depth) -> list:
-    """_grow_tree(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, None) of every group
-    (lo, hi, dep, budget), the levels of all groups classified together: the same _Grown per
-    group. Each box's test depends on that box alone; within a group the boxes stay in
-    _grow_tree's order (left children, then right children; a group's boxes are picked by
-    masks, which keep that order), and a group stops
-    (its budget, max_depth) exactly where _grow_tree stops, its boxes then left open."""
+def _grow_groups(tests, bnn, W, groups: list, width0, max_depth, stop_at=None) -> list:
+    """The subtrees of every group (lo, hi, dep, budget), each grown breadth first as _grow
+    describes, the levels of all groups classified together: per group the _Grown it would
+    have alone. Each box's test depends on that box alone; within a group the boxes keep their
+    order (left children, then right children; a group's boxes are picked by masks, which keep
+    it), and each group stops on its own (its budget, stop_at, max_depth), its boxes then left
+    open."""
     n_groups = len(groups)
     lo = np.vstack([g[0] for g in groups])
     hi = np.vstack([g[1] for g in groups])
@@ -228,7 +193,7 @@ def _grow_groups(tests, bnn, W, groups: list, width0, max_depth) -> list:
 
     while lo.shape[0]:
         count = np.bincount(gid, minlength=n_groups)
-        close((count > 0) & (total + count > budget), False)
+        close((count > 0) & ((total + count > budget) | (stop_at is not None and count >= stop_at)), False)
         if not lo.shape[0]:
             break
         total += np.bincount(gid, minlength=n_groups)
