@@ -102,23 +102,24 @@ def _claims(P: Problem) -> list:
     return out
 
 
-def begin_models(P: Problem, executor):
-    """On a cluster: every bisection of the remainder claims submitted now, each as its own task
-    from no work spent (check_models charges each claim's work after those before it)."""
-    jobs = [job for _, _, job in _claims(P) if job is not None]
-    return executor.calls(remainder_task, None, jobs)
+def begin_models(P: Problem, executor) -> tuple:
+    """On a cluster: (the claims, their tasks), every bisection of the remainder claims
+    submitted now, each as its own task from no work spent (check_models charges each claim's
+    work after those before it)."""
+    claims = _claims(P)
+    return claims, executor.calls(remainder_task, None, [job for _, _, job in claims if job is not None])
 
 
 def check_models(P: Problem, work, executor=None, begun=None) -> list:
     """The remainder claims of every dynamics model, in order. On a cluster (executor, or the
-    tasks of begin_models) the bisections run there, all at once, while the cover's leaves are
+    claims and tasks of begin_models) the bisections run there, all at once, while the cover's leaves are
     checked: each from no work spent, then charged to work in order. verify_range spends whole
     units (exact in floats) and only raises once the budget is passed, so the charge raises
     exactly when the claim, begun with the work before it, would have passed the budget, and
     with its message; a claim that passed it from no work would pass it from more."""
-    out, claims = [], _claims(P)
     if executor is not None and executor.parallel and begun is None:
         begun = begin_models(P, executor)
+    out, (claims, begun) = [], (_claims(P), None) if begun is None else begun
     k = 0
     try:
         for label, reason, job in claims:
