@@ -116,3 +116,30 @@ def test_a_stopped_lp_is_no_barrier_for_the_network_route(monkeypatch):
     assert B is not None and t > 0                    # the same LP, not stopped, has a B
     monkeypatch.setattr(NR, "highs_options", lambda cap=None: {"time_limit": 0.0})
     assert lp.solve(0.0, -1.0) == (None, -np.inf)
+
+
+def test_no_degree_of_the_homotopy_starts_after_its_budget(monkeypatch):
+    """network_route.certify runs the band homotopy degree by degree; once the homotopy's budget
+    has passed, the next degree does not start, whether or not the last one verified (a
+    degree-10 stage of academic_3d once began after a failed degree 8, past --time-limit).
+    The stub homotopy verifies nothing and sleeps past the 0.05-s budget: only degree 2 runs."""
+    from certsym.routes import band_lp
+    from certsym.routes import network_route as NR
+    system, bnn = G.load(BENCH / "unstable_lds.toml")
+    ran = []
+
+    def homotopy(lp, *a, **k):
+        ran.append(len(lp.basis))
+        time.sleep(0.1)
+        return []
+    monkeypatch.setattr(band_lp, "homotopy", homotopy)
+    x1, x2 = system.xs
+    with pytest.raises(NotCertified, match="before the homotopy's time budget ran out"):
+        NR.certify(system, bnn, deg_B=2, improve_budget=0.05, degrees=[2, 4],
+                   seed_barrier=1 - x1 ** 2 - x2 ** 2, log=lambda *a: None)
+    assert ran == [6]                                  # the degree-2 basis alone (6 monomials)
+    ran.clear()
+    with pytest.raises(NotCertified, match="found no B that the cover verifies for the mean network$"):
+        NR.certify(system, bnn, deg_B=2, improve_budget=None, degrees=[2, 4],
+                   seed_barrier=1 - x1 ** 2 - x2 ** 2, log=lambda *a: None)
+    assert ran == [6, 15]                              # without a budget both degrees run

@@ -155,6 +155,30 @@ def test_interval_polys_in_a_batch_are_computed_alone_and_enclose_the_exact_rule
     assert b[0] == np.inf                              # 7 x2^3 with x2 up to +inf
 
 
+def test_term_products_are_imuls_floats():
+    """TermProducts (two products per end, picked by the coefficient's sign) gives imul's floats
+    bit for bit (products that overflow included): coefficients of both signs, exact zeros at either end
+    (a coefficient below the least subnormal), intervals straddling 0 (through imul), monomial
+    ranges of every sign, points, signed zeros, the constant monomial (row -1)."""
+    rng = np.random.default_rng(5)
+    n_mono, N = 6, 400
+    mlo = rng.uniform(-3, 3, size=(n_mono + 1, N)) * 10.0 ** rng.integers(-200, 200, size=(n_mono + 1, N))
+    mhi = mlo + np.abs(rng.uniform(-3, 3, size=(n_mono + 1, N))) * 10.0 ** rng.integers(-200, 200, size=(n_mono + 1, N))
+    mlo[0, :50] = mhi[0, :50]                           # points
+    mlo[1, :30], mhi[1, :30] = -0.0, 0.0
+    mlo[2, :30], mhi[2, :30] = 0.0, 5.0
+    mlo[-1], mhi[-1] = 1.0, 1.0                         # the constant monomial
+    clo = np.array([1.5, -2.25, 0.0, -5e-324, -1.0, 3.0, -7.0, 0.0, 1e-300, -1e300])
+    chi = np.array([1.5000000000000002, -2.25, 5e-324, 0.0, 2.0, 3.0, -6.5, 0.0, 2e-300, -1e299])
+    term_mono = np.array([0, 1, 2, 3, 4, 5, -1, 0, 1, 2])
+    got = intervals.TermProducts(clo, chi, term_mono, n_mono)(mlo, mhi)
+    ref = intervals.imul((clo[:, None], chi[:, None]), (mlo[term_mono], mhi[term_mono]))
+    assert intervals.TermProducts(clo, chi, term_mono, n_mono).mixed.tolist() == [4]
+    for a, b in zip(got, ref):
+        assert a.shape == b.shape and not np.isnan(b).any()
+        assert np.array_equal(a, b)          # overflows to +-inf included: rounding is monotone there too
+
+
 def test_outward_rounding_of_sums_is_needed_and_done():
     a = (np.array([0.1]), np.array([0.1]))
     b = (np.array([0.2]), np.array([0.2]))

@@ -160,6 +160,36 @@ class IntervalPoly:
         return pw.values[id(self)][1]
 
 
+class TermProducts:
+    """imul((clo, chi), (m_lo, m_hi)) per term, with the term's monomial range (row term_mono
+    of m_lo, m_hi; -1 is the constant monomial, the last row), the same floats with fewer
+    operations: for clo >= 0 the product's ends are min(clo m_lo, chi m_lo) and
+    max(clo m_hi, chi m_hi), for chi <= 0 the same with m_lo and m_hi swapped. Rounding to
+    nearest is monotone (overflow to +-inf included), so the float products keep the order of
+    the exact ones (for c >= 0, fl(c m_lo) <= fl(c m_hi)): these are the least and the greatest
+    of imul's four products. (Where imul has a nan, from 0 * inf, these may be finite and are
+    still sound.)
+    A coefficient with clo < 0 < chi (float_down and float_up never give one) goes through imul."""
+
+    def __init__(self, clo: np.ndarray, chi: np.ndarray, term_mono: np.ndarray, n_mono: int):
+        self.clo, self.chi, self.term_mono = clo[:, None], chi[:, None], term_mono
+        row = np.where(term_mono >= 0, term_mono, n_mono)
+        pos = clo >= 0
+        self.mixed = np.flatnonzero(~pos & (chi > 0))
+        self.low_row = np.where(pos, row, row + n_mono + 1)     # rows of [m_lo; m_hi]
+        self.high_row = np.where(pos, row + n_mono + 1, row)
+
+    def __call__(self, mlo: np.ndarray, mhi: np.ndarray) -> tuple:
+        M = np.concatenate([mlo, mhi])
+        L, H = M[self.low_row], M[self.high_row]
+        tlo = down(np.minimum(self.clo * L, self.chi * L))
+        thi = up(np.maximum(self.clo * H, self.chi * H))
+        if self.mixed.size:
+            k = self.mixed
+            tlo[k], thi[k] = imul((self.clo[k], self.chi[k]), (mlo[self.term_mono[k]], mhi[self.term_mono[k]]))
+        return tlo, thi
+
+
 class PolyBatch:
     """IntervalPolys computed together on one Powers table. Each distinct monomial's range once
     (the imul product of its power ranges, over the variables in order), each term the imul of
@@ -198,6 +228,7 @@ class PolyBatch:
                         for i in range(E.shape[1]) if E[:, i].any()]
         self.c = (np.array([c for q in self.full for c in q.clo])[:, None],
                   np.array([c for q in self.full for c in q.chi])[:, None])
+        self.terms = TermProducts(self.c[0][:, 0], self.c[1][:, 0], self.term_mono, self.n_mono)
         self.bound = (2.0 * self.count * 2.0 ** -53)[:, None]
         self.single = (self.count == 1)[:, None]
 
@@ -222,7 +253,7 @@ class PolyBatch:
             mlo[starts], mhi[starts] = plo[starts], phi[starts]
             if more.size:
                 mlo[more], mhi[more] = imul((mlo[more], mhi[more]), (plo[more], phi[more]))
-        tlo, thi = imul((self.c[0], self.c[1]), (mlo[self.term_mono], mhi[self.term_mono]))
+        tlo, thi = self.terms(mlo, mhi)
         ends = []
         with np.errstate(invalid="ignore", over="ignore"):
             for t, sign in ((tlo, -1.0), (thi, 1.0)):

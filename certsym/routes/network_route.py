@@ -157,12 +157,22 @@ class NetworkBarrierLP:
         """m_c(y) and d m_c/dy_i at the points."""
         Y = self.y(Xs)
         E = np.array(self.basis)
-        M = np.prod(Y[:, None, :] ** E[None, :, :], axis=2)
-        G = np.zeros((len(Y), len(self.basis), self.system.n))
-        for i in range(self.system.n):
+        n = self.system.n
+        # Y_i^k for k <= deg B, each once (np.power of the points' coordinates), then gathered
+        # per monomial: Y ** E up to an ulp (numpy's power of long arrays rounds differently),
+        # with no power per point and monomial (the Newton projections of degree 8 in 3-D took
+        # minutes)
+        P = Y.T[None, :, :] ** np.arange(int(E.max(initial=0)) + 1)[:, None, None]   # (k, i, point)
+
+        def monomials(Ex):
+            return np.prod(np.stack([P[Ex[:, i], i, :].T for i in range(n)], axis=2), axis=2)
+
+        M = monomials(E)
+        G = np.zeros((len(Y), len(self.basis), n))
+        for i in range(n):
             Ei = E.copy()
             Ei[:, i] = np.maximum(Ei[:, i] - 1, 0)
-            G[:, :, i] = E[None, :, i] * np.prod(Y[:, None, :] ** Ei[None, :, :], axis=2)
+            G[:, :, i] = E[None, :, i] * monomials(Ei)
         return M, G
 
     def drift(self, Xs):
@@ -434,8 +444,12 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
     failures = []
     for _, _, B_num in candidates:        # at r = 0 (steps=0): one candidate
         steps, r_ok, B_ok = [], None, B_num
+        late = False
         for k, deg in enumerate(degrees):
-            if steps and homotopy_end is not None and time.time() > homotopy_end:
+            # no degree starts after the homotopy's end, whether or not one verified (a degree-10
+            # stage of academic_3d began after a failed degree 8, past a 900-s --time-limit)
+            if homotopy_end is not None and time.time() > homotopy_end:
+                late = True
                 break
             stage = BandStage(system, bnn, deg, taylor_degree, seed, max_boxes, log, smooth=k > 0)
             if seed_barrier is not None:
@@ -454,7 +468,8 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
                 r_ok, b_ok, st = steps[-1]
                 B_ok = dict(zip(st.lp.basis, b_ok))
         if not steps:
-            failures.append("the band LP found no B that the cover verifies for the mean network")
+            failures.append("the band LP found no B that the cover verifies for the mean network"
+                            + (" before the homotopy's time budget ran out" if late else ""))
             continue
         phase1_s = round(time.time() - t0, 2)
         claims_failed = {}
