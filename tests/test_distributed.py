@@ -411,14 +411,21 @@ def test_the_command_line_default_is_the_machine_s_cores(monkeypatch):
 
 
 def test_a_local_cluster_leaves_dask_s_start_method_as_it_was():
-    """The local cluster forks its first workers under a scoped setting: afterwards dask's
-    start method is what it was (set globally, every later cluster of the process forked its
+    """The local cluster forks its first workers under a scoped setting (their BLAS limited to
+    one thread each): afterwards dask's start method is what it was (set globally, every later cluster of the process forked its
     workers, and its nannies' restarts, from a process running other clusters' threads)."""
     before = dask.config.get("distributed.worker.multiprocessing-method")
     ex = Executor(2)
     try:
         assert ex.ready.wait(120) and ex.error is None, ex.error
         assert ex.map(_square, 2, [1, 2, 3, 4]) == [2, 8, 18, 32]
+        # and its workers' BLAS computes in one thread each (forked, they inherit one per core)
+        assert set(ex.map(_blas_threads, None, [1, 2, 3, 4])) == {1}
     finally:
         ex.close()
     assert dask.config.get("distributed.worker.multiprocessing-method") == before
+
+
+def _blas_threads(shared, chunk):
+    from threadpoolctl import threadpool_info
+    return max(d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas")

@@ -15,8 +15,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "certsym"
 CHECKER_LIBS = {"sympy", "mpmath", "flint", "numpy"}
-LAZY_OK = {"torch", "matplotlib", "dask", "distributed"}   # optional heavy libraries, imported where used
-CHECKER_OPTIONAL = {"certsym.checker.distributed": {"dask", "distributed"}}   # the checker's one optional import
+LAZY_OK = {"torch", "matplotlib", "dask", "distributed", "threadpoolctl"}   # optional heavy libraries, imported where used
+CHECKER_OPTIONAL = {"certsym.checker.distributed": {"dask", "distributed", "threadpoolctl"}}   # the checker's one optional import
 GENERATOR = ("certsym.errors", "certsym.executor", "certsym.version", "certsym.lazy", "certsym.progress", "certsym.generator", "certsym.io",
              "certsym.poly", "certsym.phase1", "certsym.phase2", "certsym.routes")
 

@@ -1,5 +1,6 @@
 """OPTIONAL, PERFORMANCE ONLY: fixed chunks of pure work run on dask.distributed (imported
-lazily, here and nowhere else in the checker, and only for more than one worker or a scheduler).
+lazily, here and nowhere else in the checker, and only for more than one worker or a scheduler;
+a worker also limits its BLAS to one thread with threadpoolctl, where installed).
 
 Executor(workers, scheduler).map(fn, shared, chunks) returns [fn(shared, c) for c in chunks], in
 chunk order, whoever computed them: with one worker and no scheduler exactly that list
@@ -346,7 +347,27 @@ class _Sealed:
 
 
 def _call(fn, shared, sealed: _Sealed, i: int):
+    _one_blas_thread()
     return fn(shared, pickle.loads(sealed.value[i]))
+
+
+_BLAS_LIMITED = [None]   # the process whose BLAS pools are limited to one thread
+
+
+def _one_blas_thread() -> None:
+    """A worker's BLAS (OpenBLAS: numpy's matrix products) computes in its own thread only, once
+    per process. A forked worker inherits the pool of the process that forked it (one thread per
+    core; OMP_NUM_THREADS set after numpy's import changes nothing), and two such workers on
+    two cores spin for each other: the bicycle's two halves of a cover took 1.15-1.51 s each,
+    the whole 1.63-1.72 s in one worker; with one BLAS thread 0.89-0.96 s."""
+    if _BLAS_LIMITED[0] == os.getpid():
+        return
+    _BLAS_LIMITED[0] = os.getpid()
+    try:
+        from threadpoolctl import threadpool_limits  # noqa: PLC0415 (optional, lazy)
+        threadpool_limits(1)
+    except Exception:   # no threadpoolctl: the same results, more slowly
+        pass
 
 
 def _same(a, b) -> bool:
