@@ -412,8 +412,9 @@ def test_the_command_line_default_is_the_machine_s_cores(monkeypatch):
 
 def test_a_local_cluster_leaves_dask_s_start_method_as_it_was():
     """The local cluster forks its first workers under a scoped setting (their BLAS limited to
-    one thread each): afterwards dask's start method is what it was (set globally, every later cluster of the process forked its
-    workers, and its nannies' restarts, from a process running other clusters' threads)."""
+    one thread each): afterwards dask's start method is what it was (set globally, every later
+    cluster of the process forked its workers, and its nannies' restarts, from a process running
+    other clusters' threads)."""
     before = dask.config.get("distributed.worker.multiprocessing-method")
     ex = Executor(2)
     try:

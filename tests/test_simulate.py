@@ -12,7 +12,7 @@ from certsym.cli import main
 from certsym.io.controller import BNN
 from certsym.tools.simulate import (STRATEGIES, extremal_weights, find_adversarial_trajectory,
                               region_membership, simulate)
-from certsym.io.system import dynamics_function, load_system
+from certsym.io.system import load_system
 from certsym.phase2.network_bounds import network_range, weight_box
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,27 +101,18 @@ def test_cli_radius(capsys):
 def test_chesi_4d_free_control_enters_the_unsafe_set_inside_the_domain():
     """docs/results/chesi_4d_free_control.json (README, chesi_4d): an open-loop control,
     piecewise constant, drives the system file's dynamics from a point of Theta into X_u while
-    the state stays in Psi (RK4, step 0.001; float evidence). So no barrier that ignores the
+    the state stays in Psi (found with RK4, step 0.001; replayed here by `simulate`'s adaptive
+    integrator, steps of at most 0.001; float evidence). So no barrier that ignores the
     controller (grad B . (1, 1, 0, 0) = 0) exists for chesi_4d: it would prove this control safe."""
     data = json.loads((ROOT / "docs" / "results" / "chesi_4d_free_control.json").read_text())
     s = load_system(ROOT / data["system"])
-    f = dynamics_function(s)
-    in_theta, in_psi = region_membership(s.initial, s.xs, tol=0), region_membership(s.domain, s.xs, tol=0)
-    in_unsafe = region_membership(s.unsafe[0], s.xs, tol=0)
-    x, h = np.array(data["x0"]), data["rk4_step"]
-    sub = round(data["piece"] / h)
-    assert in_theta(x)[0]
-    hit = None
-    for k, u in enumerate(data["u"]):
-        for j in range(sub):
-            k1 = f(x, u)
-            k2 = f(x + h / 2 * k1, u)
-            k3 = f(x + h / 2 * k2, u)
-            k4 = f(x + h * k3, u)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            assert in_psi(x)[0] or hit is not None
-            if hit is None and in_unsafe(x)[0]:
-                hit = ((k * sub + j + 1) * h, x.copy())
-        if hit is not None:
-            break
-    assert hit is not None and abs(hit[0] - data["result"]["t"]) < 0.05
+    u, piece = data["u"], data["piece"]
+    t_final = len(u) * piece
+    t, X = simulate(s, lambda t, x: u[min(int(t / piece), len(u) - 1)], data["x0"], t_final,
+                    n_points=round(t_final / data["rk4_step"]))
+    assert region_membership(s.initial, s.xs, tol=0)(np.array(data["x0"]))[0]
+    inside = region_membership(s.unsafe[0], s.xs, tol=0)(X)
+    assert inside.any()
+    first = int(np.argmax(inside))
+    assert region_membership(s.domain, s.xs, tol=0)(X[:first + 1]).all()
+    assert abs(t[first] - data["result"]["t"]) < 0.05
