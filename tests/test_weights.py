@@ -179,6 +179,101 @@ def test_term_products_are_imuls_floats():
         assert np.array_equal(a, b)          # overflows to +-inf included: rounding is monotone there too
 
 
+def test_power_table_is_ipows_floats_and_subsets_keep_them():
+    """Powers builds one table of every variable's powers (ipow's chains of products, every k at
+    once): its entries are ipow's floats bit for bit, for intervals of every sign, straddling 0,
+    points, signed zeros, huge and tiny ends; a table grown later (a larger k asked for) gives the
+    same floats; subset() of the boxes gives what a fresh table and batch give on those boxes."""
+    rng = np.random.default_rng(8)
+    N, n = 300, 3
+    lo = rng.uniform(-3, 3, size=(N, n)) * 10.0 ** rng.integers(-40, 40, size=(N, n))
+    hi = lo + np.abs(rng.uniform(-3, 3, size=(N, n))) * 10.0 ** rng.integers(-40, 40, size=(N, n))
+    lo[:20] = hi[:20]                                   # points
+    lo[20:30], hi[20:30] = -0.0, 0.0
+    lo[30:40], hi[30:40] = -0.0, 2.0
+    lo[40:50, 0], hi[40:50, 0] = -1e200, 1e200          # overflow to inf in the powers
+    X = intervals.Powers(lo, hi)
+    X.power(0, 3)                                      # a small table, grown by the next request
+    for k in range(0, 10):
+        for i in range(n):
+            got, ref = X.power(i, k), intervals.ipow((lo[:, i], hi[:, i]), k)
+            for a, b in zip(got, ref):
+                assert np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
+    ctx = P.context(n)
+    polys = [intervals.IntervalPoly(ctx.from_dict({(2, 0, 1): P.fmpq_of(Fraction(-1, 3)), (0, 3, 0): 7})),
+             intervals.IntervalPoly(ctx.from_dict({(4, 1, 0): P.fmpq_of(Fraction(5, 7)), (0, 0, 2): -2}))]
+    rows = np.flatnonzero(rng.random(N) < 0.4)
+    intervals.PolyBatch(polys[:1]).fill(X)
+    Xs = X.subset(rows)
+    both = intervals.PolyBatch(polys)
+    both.fill(Xs)                                      # the first carried over, the second computed alone
+    fresh = intervals.Powers(lo[rows], hi[rows])
+    intervals.PolyBatch(polys).fill(fresh)
+    for q in polys:
+        for a, b in zip(q(Xs.lo, Xs.hi, Xs), q(fresh.lo, fresh.hi, fresh)):
+            assert np.array_equal(a, b, equal_nan=True)
+    assert list(both.missing) == [(1,)]
+
+
+def _per_unit_network(bnn, W, lo, hi):
+    """The network's range and interval Jacobian unit by unit (network_bounds' rule of sums
+    and products, written as plain loops): the reference of the vectorized forward pass."""
+    iadd, imul, irelu, drelu = intervals.iadd, intervals.imul, intervals.irelu, network_bounds.drelu
+    N, n = lo.shape
+    full = lambda v: (np.full(N, v), np.full(N, v))            # noqa: E731
+    if bnn.mW is not None:
+        h, dh = [], []
+        for q in range(bnn.mW.shape[1]):
+            acc = full(float(bnn.mb[q]))
+            for i in range(n):
+                acc = iadd(acc, imul((lo[:, i], hi[:, i]), full(float(bnn.mW[i, q]))))
+            h.append(irelu(acc))
+            dh.append([imul(drelu(acc), full(float(bnn.mW[k, q]))) for k in range(n)])
+    else:
+        h, dh = [(lo[:, i], hi[:, i]) for i in range(n)], None
+    out = (np.full(N, W.lo["b_1"][0]), np.full(N, W.hi["b_1"][0]))
+    J = [(np.zeros(N), np.zeros(N)) for _ in range(n)]
+    for j in range(W.lo["W_0"].shape[1]):
+        w0 = lambda i: (np.full(N, W.lo["W_0"][i, j]), np.full(N, W.hi["W_0"][i, j]))   # noqa: E731
+        z = (np.full(N, W.lo["b_0"][j]), np.full(N, W.hi["b_0"][j]))
+        for i, h_i in enumerate(h):
+            z = iadd(z, imul(h_i, w0(i)))
+        w1 = (np.full(N, W.lo["W_1"][j, 0]), np.full(N, W.hi["W_1"][j, 0]))
+        out = iadd(out, imul(irelu(z), w1))
+        r = drelu(z)
+        if not r[1].any():
+            continue
+        gain = imul(r, w1)
+        for k in range(n):
+            t = w0(k) if dh is None else (np.zeros(N), np.zeros(N))
+            for i in range(len(h) if dh is not None else 0):
+                t = iadd(t, imul(dh[i][k], w0(i)))
+            J[k] = iadd(J[k], imul(gain, t))
+    return out, J
+
+
+@pytest.mark.parametrize("name", ["unstable_lds", "pendulum_all", "chesi_4d"])
+def test_network_bounds_are_the_per_unit_loops_floats(name):
+    """network_range and network_jacobian (every unit of a layer at once) give the floats of
+    the unit-by-unit loops bit for bit, with and without a fixed first layer; boxes that switch
+    hidden units off everywhere (skipped in the Jacobian's sums) included."""
+    s = load_system(BENCH / f"{name}.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    W = network_bounds.weight_box(bnn, Fraction(2))
+    rng = np.random.default_rng(3)
+    box = np.array([[float(a), float(b)] for a, b in s.domain.bounding_box()])
+    lo = rng.uniform(box[:, 0], box[:, 1], size=(200, s.n))
+    hi = np.minimum(lo + rng.uniform(0, 1, size=(200, s.n)) * (box[:, 1] - box[:, 0]) * 10.0 ** rng.integers(-6, 0, size=(200, 1)), box[:, 1])
+    lo[:10] = hi[:10]
+    for part in (slice(0, 200), slice(0, 1)):
+        l, h = lo[part], hi[part]
+        ref_out, ref_J = _per_unit_network(bnn, W, l, h)
+        for a, b in zip(network_bounds.network_range(bnn, W, l, h), ref_out):
+            assert np.array_equal(a, b)
+        for got, ref in zip(network_bounds.network_jacobian(bnn, W, l, h), ref_J):
+            assert all(np.array_equal(a, b) for a, b in zip(got, ref))
+
+
 def test_outward_rounding_of_sums_is_needed_and_done():
     a = (np.array([0.1]), np.array([0.1]))
     b = (np.array([0.2]), np.array([0.2]))
@@ -270,6 +365,28 @@ def test_network_jacobian_encloses_finite_differences(name):
                 assert a_ - 1e-6 <= d <= c_ + 1e-6
 
 
+def _mean_value_loops(t, bnn, W, lo, hi, b, U):
+    """cond_mean_value's formula as plain loops over k and i (each polynomial alone on the
+    boxes): the reference of its vectorized sums."""
+    iadd, imul, N = intervals.iadd, intervals.imul, lo.shape[0]
+    c = intervals.midpoints(lo, hi)
+    ac, bc = t.affine_parts(c, c)
+    g = iadd(ac, imul(bc, network_bounds.network_range(bnn, W, c, c)))
+    J = network_bounds.network_jacobian(bnn, W, lo, hi)
+    R = lambda r: (np.full(N, r[0]), np.full(N, r[1]))        # noqa: E731
+    F0 = [iadd(t.F0[i](lo, hi), R(t.R0[i])) for i in range(t.n)]
+    F1 = [iadd(t.F1[i](lo, hi), R(t.R1[i])) for i in range(t.n)]
+    for k in range(t.n):
+        da = db = (np.zeros(N), np.zeros(N))
+        for i in range(t.n):
+            H = t.ddB[i][k](lo, hi)
+            da = iadd(da, iadd(imul(H, F0[i]), imul(t.dB[i](lo, hi), t.dF0[i][k](lo, hi))))
+            db = iadd(db, iadd(imul(H, F1[i]), imul(t.dB[i](lo, hi), t.dF1[i][k](lo, hi))))
+        G = iadd(iadd(da, imul(db, U)), imul(b, J[k]))
+        g = iadd(g, imul(G, (intervals.down(lo[:, k] - c[:, k]), intervals.up(hi[:, k] - c[:, k]))))
+    return g[0]
+
+
 def test_mean_value_forms_are_sound_and_used(lds_full):
     """B_range and the condition's mean-value form bound sampled values from below; on the
     real certificate, some leaves are discharged only by the mean-value form, and the
@@ -287,6 +404,7 @@ def test_mean_value_forms_are_sound_and_used(lds_full):
     U = network_bounds.network_range(bnn, W, lo, hi)
     mv = tests.cond_mean_value(bnn, W, lo, hi, b[0], b[1], U[0], U[1])
     natural = intervals.iadd(a, intervals.imul(b, U))[0]
+    assert np.array_equal(mv, _mean_value_loops(tests, bnn, W, lo, hi, b, U))
     for k in range(len(lo)):
         X = rng.uniform(lo[k], hi[k], size=(50, s.n))
         Bv = tests.B(X, X)

@@ -121,16 +121,51 @@ def midpoints(lo, hi):
 class Powers:
     """The boxes [lo, hi] with the power ranges ipow(X_i, k) and the polynomial values computed
     on them, each once (the leaf tests evaluate some 65 polynomials of few distinct powers on
-    the same boxes)."""
+    the same boxes). The powers come as one table over every variable and every k up to the
+    largest asked for (table()): ipow's chains of products, each step rounded outward, are the
+    same for every k, so the table's entries are ipow's floats. subset() carries the table and
+    the values over to some of the boxes (each box's entries are its own)."""
 
     def __init__(self, lo: np.ndarray, hi: np.ndarray):
-        self.lo, self.hi, self.table, self.values = lo, hi, {}, {}
+        self.lo, self.hi, self.values = lo, hi, {}
+        self.lo_k = self.hi_k = None       # (K + 1, N, n): the ranges of X_i^k, k = 0..K
 
     def power(self, i: int, k: int):
-        got = self.table.get((i, k))
-        if got is None:
-            got = self.table[(i, k)] = ipow((self.lo[:, i], self.hi[:, i]), k)
-        return got
+        if self.lo_k is None or k >= self.lo_k.shape[0]:
+            self.table(k)
+        return self.lo_k[k][:, i], self.hi_k[k][:, i]
+
+    def table(self, K: int) -> None:
+        """The power ranges for k = 0..K (at least), as ipow computes them, in one pass of
+        array operations over all the variables."""
+        K = max(K, 2 if self.lo_k is None else self.lo_k.shape[0])
+        lo, hi = self.lo, self.hi
+        alo, ahi = np.abs(lo), np.abs(hi)
+        mn = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(alo, ahi))
+        mx = np.maximum(alo, ahi)
+        lo_k, hi_k = np.empty((K + 1,) + lo.shape), np.empty((K + 1,) + lo.shape)
+        neg_lo, neg_hi, zero = lo < 0, hi < 0, mn == 0
+        lo_k[0], hi_k[0] = 1.0, 1.0
+        lo_k[1], hi_k[1] = np.where(neg_lo, -alo, alo), np.where(neg_hi, -ahi, ahi)   # ipow's, -0.0 as +0.0
+        # ipow's chains: even k from mn (down) and mx (up); odd k from |lo| and |hi| both ways
+        emn, emx, alo_u, alo_d, ahi_u, ahi_d = mn, mx, alo, alo, ahi, ahi
+        for k in range(2, K + 1):
+            emn, emx = down(emn * mn), up(emx * mx)
+            alo_u, alo_d, ahi_u, ahi_d = up(alo_u * alo), down(alo_d * alo), up(ahi_u * ahi), down(ahi_d * ahi)
+            if k % 2 == 0:
+                lo_k[k], hi_k[k] = np.where(zero, 0.0, emn), emx
+            else:
+                lo_k[k] = np.where(neg_lo, -alo_u, alo_d)
+                hi_k[k] = np.where(neg_hi, -ahi_d, ahi_u)
+        self.lo_k, self.hi_k = lo_k, hi_k
+
+    def subset(self, rows: np.ndarray) -> "Powers":
+        """The boxes `rows` with their powers and values (the same floats)."""
+        out = Powers(self.lo[rows], self.hi[rows])
+        if self.lo_k is not None:
+            out.lo_k, out.hi_k = self.lo_k[:, rows], self.hi_k[:, rows]
+        out.values = {key: (q, (v[0][rows], v[1][rows])) for key, (q, v) in self.values.items()}
+        return out
 
 
 class IntervalPoly:
@@ -231,9 +266,13 @@ class PolyBatch:
         self.terms = TermProducts(self.c[0][:, 0], self.c[1][:, 0], self.term_mono, self.n_mono)
         self.bound = (2.0 * self.count * 2.0 ** -53)[:, None]
         self.single = (self.count == 1)[:, None]
+        self.kmax = int(E.max()) if E.size else 0
+        self.missing = {}                   # the batches of some of the polynomials, by their positions
 
     def fill(self, pw: Powers) -> None:
-        """Every polynomial's value on pw's boxes, into pw.values (those already there are kept)."""
+        """Every polynomial's value on pw's boxes, into pw.values: those already there are kept,
+        the others computed by the batch of them alone (their values do not depend on the
+        batch)."""
         def have(q):
             got = pw.values.get(id(q))
             return got is not None and got[0] is q
@@ -242,8 +281,17 @@ class PolyBatch:
             if q.trivial and not have(q):
                 pw.values[id(q)] = (q, (np.full(N, q.clo[0]), np.full(N, q.chi[0])) if q.exps
                                     else (np.zeros(N), np.zeros(N)))
-        if not self.full or all(have(q) for q in self.full):
+        todo = tuple(j for j, q in enumerate(self.full) if not have(q))
+        if not todo:
             return
+        if len(todo) < len(self.full):
+            part = self.missing.get(todo)
+            if part is None:
+                part = self.missing[todo] = PolyBatch([self.full[j] for j in todo])
+            part.fill(pw)
+            return
+        if pw.lo_k is None or pw.lo_k.shape[0] <= self.kmax:
+            pw.table(self.kmax)
         mlo, mhi = np.empty((self.n_mono + 1, N)), np.empty((self.n_mono + 1, N))
         mlo[-1], mhi[-1] = 1.0, 1.0          # the constant monomial (row -1): exactly 1
         for i, by_k, starts, more in self.factors:

@@ -87,13 +87,14 @@ class LeafTests:
             b = iadd(b, imul(d, f1))
         return a, b
 
-    def cond_mean_value(self, bnn, W, lo, hi, blo, bhi, ulo, uhi):
+    def cond_mean_value(self, bnn, W, lo, hi, blo, bhi, ulo, uhi, X: Powers | None = None):
         """Lower end of the mean-value form of g = a + b pi_w at the midpoints c, for every
         fixed remainder value and weight: g(c) + sum_k G_k (X_k - c_k) with
         G_k = da/dx_k + db/dx_k U + b J_k, da/dx_k = sum_i (d2B/dx_i dx_k (F0_i + R0_i) +
-        dB/dx_i dF0_i/dx_k), db/dx_k likewise with F1, R1 (docs/CERTIFICATE.md)."""
+        dB/dx_i dF0_i/dx_k), db/dx_k likewise with F1, R1 (docs/CERTIFICATE.md). X: the boxes'
+        Powers, with the values already computed on them."""
         N = lo.shape[0]
-        X = Powers(lo, hi)
+        X = Powers(lo, hi) if X is None else X
         self.batch_mv.fill(X)
         c = midpoints(lo, hi)
         ac, bc = self.affine_parts(c, c)
@@ -104,15 +105,19 @@ class LeafTests:
               for i in range(self.n)]
         F1 = [iadd(self.F1[i](lo, hi, X), (np.full(N, self.R1[i][0]), np.full(N, self.R1[i][1])))
               for i in range(self.n)]
+        # every k at once (rows of (n, N) arrays), the sums over i in order: the floats of the
+        # loop over k of the formula above
+        rows = lambda polys: tuple(np.stack(e) for e in zip(*(q(lo, hi, X) for q in polys)))   # noqa: E731
+        da = db = (np.zeros((self.n, N)), np.zeros((self.n, N)))
+        for i in range(self.n):
+            Hi = rows(self.ddB[i])
+            da = iadd(da, iadd(imul(Hi, F0[i]), imul(D[i], rows(self.dF0[i]))))
+            db = iadd(db, iadd(imul(Hi, F1[i]), imul(D[i], rows(self.dF1[i]))))
+        Jk = (np.stack([j[0] for j in J]), np.stack([j[1] for j in J]))
+        G = iadd(iadd(da, imul(db, (ulo, uhi))), imul((blo, bhi), Jk))
+        step = imul(G, (down(lo - c).T, up(hi - c).T))
         for k in range(self.n):
-            da = (np.zeros(N), np.zeros(N))
-            db = (np.zeros(N), np.zeros(N))
-            for i in range(self.n):
-                Hik = self.ddB[i][k](lo, hi, X)
-                da = iadd(da, iadd(imul(Hik, F0[i]), imul(D[i], self.dF0[i][k](lo, hi, X))))
-                db = iadd(db, iadd(imul(Hik, F1[i]), imul(D[i], self.dF1[i][k](lo, hi, X))))
-            G = iadd(iadd(da, imul(db, (ulo, uhi))), imul((blo, bhi), J[k]))
-            g = iadd(g, imul(G, (down(lo[:, k] - c[:, k]), up(hi[:, k] - c[:, k]))))
+            g = iadd(g, (step[0][k], step[1][k]))
         return g[0]
 
     def classify(self, bnn, W: WeightBox, lo, hi) -> np.ndarray:
@@ -132,19 +137,22 @@ class LeafTests:
             code[open_ & (ghi < -SAFETY)] = 10 + j
         open_ = np.flatnonzero(code == 0)
         if open_.size:
-            l, h = lo[open_], hi[open_]
+            # the open boxes keep their powers and values (B, grad B): each box's are its own
+            Xo = X.subset(open_)
+            l, h = Xo.lo, Xo.hi
             U = network_range(bnn, W, l, h)
             if self.target == "state-wise":
-                a, b = self.affine_parts(l, h)
+                a, b = self.affine_parts(l, h, Xo)
                 val = iadd(a, imul(b, U))
                 ok = val[0] > SAFETY
                 rest = np.flatnonzero(~ok)
                 if rest.size:
-                    mv = self.cond_mean_value(bnn, W, l[rest], h[rest], b[0][rest], b[1][rest],
-                                              U[0][rest], U[1][rest])
+                    Xr = Xo.subset(rest)
+                    mv = self.cond_mean_value(bnn, W, Xr.lo, Xr.hi, b[0][rest], b[1][rest],
+                                              U[0][rest], U[1][rest], Xr)
                     ok[rest[mv > SAFETY]] = True
             else:
-                pl, ph = self.p(l, h)
+                pl, ph = self.p(l, h, Xo)
                 dlo, dhi = down(U[0] - ph), up(U[1] - pl)
                 ok = (dlo >= -self.gamma + SAFETY) & (dhi <= self.gamma - SAFETY)
             code[open_[ok]] = 3
