@@ -451,3 +451,24 @@ def test_outward_rounding_is_at_least_nextafter_and_at_most_two_floats():
             assert np.isnan(f(np.array([np.nan]))).all()
         assert intervals.down(np.inf) == big and intervals.up(-np.inf) == -big
         assert intervals.down(np.float32(1.0)) == np.nextafter(np.float32(1.0), np.float32(-np.inf))
+
+
+@pytest.mark.parametrize("name", ["pendulum_all", "chesi_4d"])
+def test_sensitivities_are_the_weight_gradients_at_the_mean(name):
+    """radius.sensitivities (forward-mode autograd, one pass per weight) is max over the points
+    of |d pi / d w_k| sigma_k: against central differences of the numpy forward pass in every
+    weight (points away from relu kinks, with and without a fixed first layer)."""
+    from certsym.phase2.radius import sensitivities
+    s = load_system(BENCH / f"{name}.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    box = np.array([[float(a), float(b)] for a, b in s.domain.bounding_box()])
+    pts = np.random.default_rng(4).uniform(box[:, 0], box[:, 1], size=(40, s.n))
+    g = sensitivities(bnn, pts)
+    w0, h = bnn.mean_vector(), 1e-6
+    ref = np.zeros(bnn.n_bayes)
+    for k in range(bnn.n_bayes):
+        e = np.zeros(bnn.n_bayes)
+        e[k] = h
+        up_, dn = (bnn.forward(pts, bnn.params_from_vector(w0 + d)) for d in (e, -e))
+        ref[k] = np.abs((up_ - dn) / (2 * h)).max()
+    assert np.allclose(g, ref * bnn.std_vector(), rtol=1e-5, atol=1e-9)

@@ -69,13 +69,21 @@ def find_radius(tests, bnn, root, log, r_max: float = 8.0, steps: int = 10,
 
 
 def sensitivities(bnn, points: np.ndarray) -> np.ndarray:
-    """max over the points of |d pi / d w_k| * sigma_k at the mean (torch autograd): how far
-    one standard deviation of weight k moves the output where it matters (on B = 0)."""
-    import torch
-    X = torch.tensor(np.asarray(points, float)[:4000])
-    w0 = torch.tensor(bnn.mean_vector(), dtype=torch.float64)
-    J = torch.autograd.functional.jacobian(lambda w: bnn.torch_forward(X, w), w0)
-    return J.abs().max(dim=0).values.numpy() * bnn.std_vector()
+    """max over the points of |d pi / d w_k| * sigma_k at the mean: how far one standard
+    deviation of weight k moves the output where it matters (on B = 0). The gradient of
+    pi = W_1^T relu(W_0^T h0 + b_0) + b_1 in closed form (relu' = 1 above 0, else 0, as torch's
+    autograd has it): d/db_1 = 1, d/dW_1[j] = h1_j, d/db_0[j] = W_1[j] relu'(z_j),
+    d/dW_0[i, j] = W_1[j] relu'(z_j) h0_i. (torch's reverse-mode Jacobian, a pass per point,
+    took 2.3 s on the bicycle's 4,000 points, and importing torch 1.5 s more.)"""
+    x = np.asarray(points, float)[:4000]
+    m = bnn.mean
+    h0 = bnn._first(x)                                     # (N, n_in)
+    z = h0 @ m["W_0"] + m["b_0"]                           # (N, H)
+    gate = (z > 0).astype(float) * m["W_1"][:, 0]          # W_1[j] relu'(z_j)
+    grad = {"b_1": np.ones((x.shape[0], 1)), "W_1": np.maximum(z, 0.0), "b_0": gate,
+            "W_0": (h0[:, :, None] * gate[:, None, :]).reshape(x.shape[0], -1)}
+    g = np.array([np.abs(grad[p][:, i]).max() for p, i in bnn.bayes_index])
+    return g * bnn.std_vector()
 
 
 def shaped_radii(g: np.ndarray, K: float, r_min: float, r_cap: float = 8.0) -> np.ndarray:
