@@ -430,3 +430,37 @@ def test_a_local_cluster_leaves_dask_s_start_method_as_it_was():
 def _blas_threads(shared, chunk):
     from threadpoolctl import threadpool_info
     return max(d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas")
+
+
+def test_prefetched_first_levels_give_the_tree_of_breadth_first(cert, monkeypatch):
+    """The cover's first levels classified beforehand in one call (cover._Prefetched): every
+    box of those levels is found (the same split floats) and gets the code LeafTests.classify
+    gives it; the cover is the one grown without prefetching, complete or cut by a budget or a
+    max_depth inside the prefetched levels."""
+    system, bnn = certsym.load_system(ROOT / "examples" / "benchmarks" / "dubins_car.toml")
+    tests = leaf_tests_for(cert, system, cert["weights"]["target"])
+    box = cert["weights"]["boxes"][0]
+    W = weight_box(bnn, lo_vec=[Fraction(v) for v in box["lo"]], hi_vec=[Fraction(v) for v in box["hi"]])
+    root = C.cover_root(system)
+    rlo, rhi = np.array([a for a, _ in root]), np.array([b for _, b in root])
+    pre = C._Prefetched(tests, bnn, W, rlo, rhi, rhi - rlo, 8, 10**6)
+    assert len(pre.known) == 255
+    seen, asked = [], []
+    real = tests.classify
+    monkeypatch.setattr(tests, "classify", lambda b, w, lo, hi: asked.append(len(lo)) or real(b, w, lo, hi))
+    g = C._grow(pre, bnn, W, rlo[None], rhi[None], np.zeros(1, np.int64), rhi - rlo, 10**6, 40, 64)
+    assert asked == [] and g.tested > 0              # the levels to 64 boxes: all prefetched
+    lo = np.vstack([g.open_lo, rlo[None]])
+    hi = np.vstack([g.open_hi, rhi[None]])
+    assert np.array_equal(pre.classify(bnn, W, lo, hi), real(bnn, W, lo, hi))
+    monkeypatch.setattr(tests, "classify", real)
+    for max_boxes, max_depth in ((200_000, 40), (40, 40), (1200, 40), (200_000, 3)):
+        with_pre = C.build_cover(tests, bnn, W, root, max_boxes, max_depth)
+        monkeypatch.setattr(C, "PREFETCH_LEVELS", 0)
+        without = C.build_cover(tests, bnn, W, root, max_boxes, max_depth)
+        monkeypatch.undo()
+        assert (with_pre.nodes, with_pre.leaves, with_pre.complete) == (without.nodes, without.leaves, without.complete)
+        if not without.complete:
+            assert np.array_equal(with_pre.open_boxes, without.open_boxes)
+        seen.append(without.complete)
+    assert True in seen and False in seen

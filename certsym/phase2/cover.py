@@ -21,6 +21,7 @@ SPREAD_BOXES = 2048  # from the first level with this many boxes to test, subtre
 GROUP_BOXES = 1024   # boxes per group of subtrees at most (fixed: the groups do not depend on the workers)
 CLASSIFY_BOXES = 4096  # a batch's level is classified in slices of at most this many boxes
 GROUP_MULTIPLE = 4   # the groups of a round come in multiples of this, so 2 or 4 workers share them evenly
+PREFETCH_LEVELS = 10  # the first levels' boxes (of a full tree: 1023) are classified in one call
 
 
 @dataclass
@@ -62,7 +63,8 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     rlo = np.array([a for a, _ in root], float)
     rhi = np.array([b for _, b in root], float)
     width0 = np.maximum(rhi - rlo, 1e-300)
-    g = _grow(tests, bnn, W, rlo[None, :], rhi[None, :], np.zeros(1, np.int64), width0,
+    first = _Prefetched(tests, bnn, W, rlo, rhi, width0, min(PREFETCH_LEVELS, max_depth + 1), max_boxes)
+    g = _grow(first, bnn, W, rlo[None, :], rhi[None, :], np.zeros(1, np.int64), width0,
               max_boxes, max_depth, SPREAD_BOXES)
     tree, leaves, tested, levels = g.trees[0], g.leaves, g.tested, list(g.level_points)
     lo, hi, dep, too_deep = g.open_lo, g.open_hi, g.open_depth, g.too_deep
@@ -105,6 +107,42 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     if lo.shape[0]:
         return Cover(root, [], leaves, False, np.stack([lo, hi], 2))
     return Cover(root, tree, leaves, True, level_points=np.vstack(levels))
+
+
+class _Prefetched:
+    """The leaf tests with the codes of the first `levels` levels of the full tree below the
+    root (every box split as _grow_groups splits it, the same floats) classified beforehand in
+    one call: breadth first, those levels are 10 calls of 1 to 512 boxes, each with the fixed
+    cost of some 600 array operations (5-6 ms on the bicycle), and the tree is nearly full
+    there. Each box's code depends on that box alone (LeafTests.classify), so a code looked up
+    is the code the box gets; a box not among them (a level past them) is classified then."""
+
+    def __init__(self, tests: LeafTests, bnn, W, rlo, rhi, width0, levels: int, max_boxes: int):
+        self.tests, self.known = tests, {}
+        lo, hi, parts = rlo[None, :], rhi[None, :], []
+        for _ in range(levels):
+            if sum(len(a) for a, _ in parts) + len(lo) > max_boxes:
+                break
+            parts.append((lo, hi))
+            axis = np.argmax((hi - lo) / width0, axis=1)
+            rows = np.arange(lo.shape[0])
+            at = (lo[rows, axis] + hi[rows, axis]) / 2
+            left_hi, right_lo = hi.copy(), lo.copy()
+            left_hi[rows, axis] = at
+            right_lo[rows, axis] = at
+            lo, hi = np.vstack([lo, right_lo]), np.vstack([left_hi, hi])
+        if parts:
+            lo, hi = np.vstack([a for a, _ in parts]), np.vstack([b for _, b in parts])
+            code = tests.classify(bnn, W, lo, hi)
+            self.known = {(a.tobytes(), b.tobytes()): int(c) for a, b, c in zip(lo, hi, code)}
+
+    def classify(self, bnn, W, lo, hi) -> np.ndarray:
+        got = [self.known.get((a.tobytes(), b.tobytes())) for a, b in zip(lo, hi)]
+        miss = np.array([k for k, c in enumerate(got) if c is None], np.int64)
+        code = np.array([0 if c is None else c for c in got], np.int64)
+        if miss.size:
+            code[miss] = self.tests.classify(bnn, W, lo[miss], hi[miss])
+        return code
 
 
 def grow_chunk(shared: tuple, chunk: tuple) -> list:

@@ -1,7 +1,8 @@
 """`certsym bench --scaling`: the wall time of `certsym check` of the largest committed
-certificate and of the cover stages of `generate` (the covers of that certificate's weight
-boxes built again, and the weight-space union search around its first box) on 1 and 2
-workers (and on a --scheduler cluster when given); leaves per second; a table in
+certificate and of the cover stages of `generate` (phase 2 again on the certificate's
+barrier: the radius bisection and the shaped boxes, as generate runs it; the covers of the
+certificate's weight boxes built again; and the weight-space union search around its first
+box) on 1 and 2 workers (and on a --scheduler cluster when given); leaves per second; a table in
 RESULTS/scaling.md and .json, and in the README between its scaling markers."""
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from certsym.io.system import load_system
 from certsym.memory import tune_allocator
 from certsym.phase2.cover import build_cover, cover_root
 from certsym.phase2.network_bounds import weight_box
-from certsym.phase2.section import extend_weights, leaf_tests_for
+from certsym.phase2.section import certify_weights, extend_weights, leaf_tests_for
 from certsym.tools.bench import update_readme
 
 BEGIN, END = "<!-- scaling table begin -->", "<!-- scaling table end -->"
@@ -87,8 +88,21 @@ def time_union(cert: dict, toml: Path, workers: int, scheduler: str | None = Non
         return time.perf_counter() - t0, len(section["boxes"]) - 1
 
 
+def time_phase2(cert: dict, toml: Path, workers: int, scheduler: str | None = None) -> tuple[float, str]:
+    """(seconds, the radius found) of phase 2 (section.certify_weights: the radius bisection's
+    covers, the shaped boxes' covers and what runs between them, in this process) on the
+    certificate's barrier and target, with generate's defaults, on a started executor."""
+    system = load_system(toml)
+    bnn = BNN.load(system.weights_path, system.n)
+    with executor.using(workers, scheduler) as ex:
+        ex.ready.wait()
+        t0 = time.perf_counter()
+        section, _ = certify_weights(cert, system, bnn, cert["weights"]["target"], log=lambda *a: None)
+        return time.perf_counter() - t0, section["boxes"][0]["radius"]
+
+
 def time_stages(cert: Path, toml: Path, workers: int, scheduler: str | None = None) -> tuple:
-    """time_covers and time_union in a fresh process (`python -m certsym.tools.scaling`, with
+    """time_covers, time_union and time_phase2 in a fresh process (`python -m certsym.tools.scaling`, with
     the command line's allocator settings), as time_check is: timed in this process, the
     cover stage of one setting drifted from round to round with what the process had done
     before (1.32, 1.5, 1.78 s)."""
@@ -106,7 +120,8 @@ def _stages_main(argv: list) -> None:
     cert = json.loads(cert_path.read_text())
     t_start, t_cover, leaves = time_covers(cert, toml, workers, sched)
     t_union, kept = time_union(cert, toml, workers, sched)
-    print(json.dumps([t_start, t_cover, leaves, t_union, kept]))
+    t_phase2, radius = time_phase2(cert, toml, workers, sched)
+    print(json.dumps([t_start, t_cover, leaves, t_union, kept, t_phase2, radius]))
 
 
 REPEAT = 3   # rounds; the settings alternate within a round and each figure is the median
@@ -125,8 +140,9 @@ def run(layout, scheduler: str | None = None, log=print, repeat: int = REPEAT) -
             label = _label(workers, sched)
             log(f"scaling: {name}, {label}, round {round_ + 1} of {repeat}: check, then the cover stage")
             t_check, verdict = time_check(cert_path, workers, sched)
-            t_start, t_cover, leaves, t_union, kept = time_stages(cert_path, layout.toml(name), workers, sched)
-            runs[k].append((t_check, verdict, t_start, t_cover, leaves, t_union, kept))
+            t_start, t_cover, leaves, t_union, kept, t_phase2, radius = time_stages(cert_path, layout.toml(name),
+                                                                                   workers, sched)
+            runs[k].append((t_check, verdict, t_start, t_cover, leaves, t_union, kept, t_phase2, radius))
     rows = []
     for k, (workers, sched) in enumerate(settings):
         got = runs[k]
@@ -138,12 +154,14 @@ def run(layout, scheduler: str | None = None, log=print, repeat: int = REPEAT) -
                      "leaves_per_s": round(got[0][4] / check_s), "cluster_start_s": round(med(2), 2),
                      "cover_s": round(med(3), 2), "cover_s_runs": [round(g[3], 2) for g in got],
                      "union_s": round(med(5), 2), "union_s_runs": [round(g[5], 2) for g in got],
-                     "union_kept": got[0][6]})
+                     "union_kept": got[0][6], "phase2_s": round(med(7), 2),
+                     "phase2_s_runs": [round(g[7], 2) for g in got], "phase2_radius": got[0][8]})
     base = rows[0]
     for r in rows:
         r["check_speedup"] = round(base["check_s"] / r["check_s"], 2)
         r["cover_speedup"] = round(base["cover_s"] / r["cover_s"], 2)
         r["union_speedup"] = round(base["union_s"] / r["union_s"], 2)
+        r["phase2_speedup"] = round(base["phase2_s"] / r["phase2_s"], 2)
     result = {"certificate": cert_path.name, "system": name, "rounds": repeat, "rows": rows}
     write(result, layout)
     return result
@@ -156,11 +174,13 @@ def _label(workers: int, sched: str | None) -> str:
 def table(result: dict) -> str:
     lines = [f"`certsym bench --scaling` on {result['certificate']} ({result['rows'][0]['leaves']} leaves; medians of "
              f"{result.get('rounds', 1)} interleaved rounds, every run in scaling.json):", "",
-             "| setting | check s | speed-up | leaves/s | covers rebuilt s | speed-up | "
+             "| setting | check s | speed-up | leaves/s | phase 2 s (r found) | speed-up | covers rebuilt s | speed-up | "
              f"union search ({UNION_TESTS} boxes tested) s | speed-up | boxes kept | cluster start s |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
-        lines.append(f"| {r['setting']} | {r['check_s']} | {r['check_speedup']}x | {r['leaves_per_s']:,} | "
+        phase2 = (f"{r['phase2_s']} ({r['phase2_radius']}) | {r['phase2_speedup']}x" if "phase2_s" in r
+                  else "- | -")
+        lines.append(f"| {r['setting']} | {r['check_s']} | {r['check_speedup']}x | {r['leaves_per_s']:,} | {phase2} | "
                      f"{r['cover_s']} | {r['cover_speedup']}x | {r['union_s']} | {r['union_speedup']}x | "
                      f"{r['union_kept']} | {r['cluster_start_s']} |")
     return "\n".join(lines) + "\n"
