@@ -464,3 +464,28 @@ def test_prefetched_first_levels_give_the_tree_of_breadth_first(cert, monkeypatc
             assert np.array_equal(with_pre.open_boxes, without.open_boxes)
         seen.append(without.complete)
     assert True in seen and False in seen
+
+
+def test_a_local_cluster_beside_another_prints_no_port_warning():
+    """With dask's default HTTP port (8787) taken (here by a socket; in use, by another run's
+    cluster), a local cluster starts with no warning: the scheduler's routes take a free port."""
+    import socket
+    import warnings
+    held = socket.socket()
+    try:
+        held.bind(("127.0.0.1", 8787))
+        held.listen(1)
+    except OSError:          # taken already: the case under test all the same
+        pass
+    try:
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            ex = Executor(2)
+            try:
+                assert ex.ready.wait(120) and ex.error is None, ex.error
+                assert ex.map(_square, 2, [1, 2, 3, 4]) == [2, 8, 18, 32]
+            finally:
+                ex.close()
+        assert not [w for w in seen if "already in use" in str(w.message)], [str(w.message) for w in seen]
+    finally:
+        held.close()

@@ -95,8 +95,11 @@ class Executor:
                 method = "fork" if "fork" in multiprocessing.get_all_start_methods() else \
                     dask.config.get("distributed.worker.multiprocessing-method")
                 with dask.config.set({"distributed.worker.multiprocessing-method": method, **_QUIET}):
+                    # no dashboard, and the scheduler's HTTP routes on a free port: on its default,
+                    # 8787, a second cluster of the machine (another run's) printed dask's warning
                     self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                dashboard_address=None, silence_logs=50)
+                                                dashboard_address=None, silence_logs=50,
+                                                scheduler_kwargs={"dashboard": False, "dashboard_address": ":0"})
                 self.client = Client(self.cluster)
             self.client.wait_for_workers(1, timeout=60)
             self.capacity = 2 * len(self.client.nthreads())
