@@ -60,12 +60,18 @@ def _nodes(cover: tuple) -> bytes:
     return cover[0]
 
 
-def _cover(cert, name: str, max_boxes: int = 200_000):
+def _cover_parts(cert, name: str) -> tuple:
+    """(bnn, leaf tests, the first weight box, the cover's root) of the benchmark `name`."""
     system, bnn = certsym.load_system(ROOT / "examples" / "benchmarks" / f"{name}.toml")
     tests = leaf_tests_for(cert, system, cert["weights"]["target"])
     box = cert["weights"]["boxes"][0]
     W = weight_box(bnn, lo_vec=[Fraction(v) for v in box["lo"]], hi_vec=[Fraction(v) for v in box["hi"]])
-    c = C.build_cover(tests, bnn, W, C.cover_root(system), max_boxes)
+    return bnn, tests, W, C.cover_root(system)
+
+
+def _cover(cert, name: str, max_boxes: int = 200_000):
+    bnn, tests, W, root = _cover_parts(cert, name)
+    c = C.build_cover(tests, bnn, W, root, max_boxes)
     if not c.complete:
         return c.leaves, c.open_boxes.tobytes()
     return _dump(C.encode_cover(c, cert["weights"]["target"])), np.asarray(c.level_points).tobytes()
@@ -233,11 +239,7 @@ def test_groups_grown_as_one_batch_equal_each_group_grown_alone(cert):
     stop it before its first level, and with a max_depth that stops every group; and a group
     stops where breadth first must: within its budget, with the next level over it, or at the
     first level a box would pass max_depth."""
-    system, bnn = certsym.load_system(ROOT / "examples" / "benchmarks" / "dubins_car.toml")
-    tests = leaf_tests_for(cert, system, cert["weights"]["target"])
-    box = cert["weights"]["boxes"][0]
-    W = weight_box(bnn, lo_vec=[Fraction(v) for v in box["lo"]], hi_vec=[Fraction(v) for v in box["hi"]])
-    root = C.cover_root(system)
+    bnn, tests, W, root = _cover_parts(cert, "dubins_car")
     rlo, rhi = np.array([a for a, _ in root]), np.array([b for _, b in root])
     w0 = rhi - rlo
     first = C._grow(tests, bnn, W, rlo[None], rhi[None], np.zeros(1, np.int64), w0, 10**6, 40, 256)
@@ -437,11 +439,7 @@ def test_prefetched_first_levels_give_the_tree_of_breadth_first(cert, monkeypatc
     box of those levels is found (the same split floats) and gets the code LeafTests.classify
     gives it; the cover is the one grown without prefetching, complete or cut by a budget or a
     max_depth inside the prefetched levels."""
-    system, bnn = certsym.load_system(ROOT / "examples" / "benchmarks" / "dubins_car.toml")
-    tests = leaf_tests_for(cert, system, cert["weights"]["target"])
-    box = cert["weights"]["boxes"][0]
-    W = weight_box(bnn, lo_vec=[Fraction(v) for v in box["lo"]], hi_vec=[Fraction(v) for v in box["hi"]])
-    root = C.cover_root(system)
+    bnn, tests, W, root = _cover_parts(cert, "dubins_car")
     rlo, rhi = np.array([a for a, _ in root]), np.array([b for _, b in root])
     pre = C._Prefetched(tests, bnn, W, rlo, rhi, rhi - rlo, 8, 10**6)
     assert len(pre.known) == 255

@@ -109,9 +109,21 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
     return Cover(root, tree, leaves, True, level_points=np.vstack(levels))
 
 
+def _halves(lo, hi, width0) -> tuple:
+    """The cover's split of every box: the widest side relative to the root's (the first such)
+    at its midpoint. (axis, at, the left halves' hi, the right halves' lo)."""
+    axis = np.argmax((hi - lo) / width0, axis=1)
+    rows = np.arange(lo.shape[0])
+    at = (lo[rows, axis] + hi[rows, axis]) / 2
+    left_hi, right_lo = hi.copy(), lo.copy()
+    left_hi[rows, axis] = at
+    right_lo[rows, axis] = at
+    return axis, at, left_hi, right_lo
+
+
 class _Prefetched:
     """The leaf tests with the codes of the first `levels` levels of the full tree below the
-    root (every box split as _grow_groups splits it, the same floats) classified beforehand in
+    root (every box split by _halves, as _grow_groups splits it) classified beforehand in
     one call: breadth first, those levels are 10 calls of 1 to 512 boxes, each with the fixed
     cost of some 600 array operations (5-6 ms on the bicycle), and the tree is nearly full
     there. Each box's code depends on that box alone (LeafTests.classify), so a code looked up
@@ -124,12 +136,7 @@ class _Prefetched:
             if sum(len(a) for a, _ in parts) + len(lo) > max_boxes:
                 break
             parts.append((lo, hi))
-            axis = np.argmax((hi - lo) / width0, axis=1)
-            rows = np.arange(lo.shape[0])
-            at = (lo[rows, axis] + hi[rows, axis]) / 2
-            left_hi, right_lo = hi.copy(), lo.copy()
-            left_hi[rows, axis] = at
-            right_lo[rows, axis] = at
+            _, _, left_hi, right_lo = _halves(lo, hi, width0)
             lo, hi = np.vstack([lo, right_lo]), np.vstack([left_hi, hi])
         if parts:
             lo, hi = np.vstack([a for a, _ in parts]), np.vstack([b for _, b in parts])
@@ -257,12 +264,8 @@ def _grow_groups(tests, bnn, W, groups: list, width0, max_depth, stop_at=None) -
         close(deep, True)
         if not lo.shape[0]:
             break
-        axis = np.argmax((hi - lo) / width0, axis=1)
+        axis, at, left_hi, right_lo = _halves(lo, hi, width0)
         rows = np.arange(lo.shape[0])
-        at = (lo[rows, axis] + hi[rows, axis]) / 2
-        left_hi, right_lo = hi.copy(), lo.copy()
-        left_hi[rows, axis] = at
-        right_lo[rows, axis] = at
         child = next_id + 2 * rows
         for k in range(lo.shape[0]):
             split[int(ids[k])] = (int(axis[k]), float(at[k]), int(child[k]), int(child[k]) + 1)
