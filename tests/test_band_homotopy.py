@@ -223,3 +223,32 @@ def test_later_route_not_started_late_after_a_certificate(monkeypatch):
     calls.clear()
     G.both(s, None, opts, log=quiet, started=_time.time())
     assert calls == ["network", "sos"]
+
+
+def test_verify_rejects_a_B_of_the_wrong_sign_and_learns_the_states():
+    """BandStage.verify fails a B whose sign already rules out the exact set claims (here B
+    positive on part of X_u, the outside of the safe box) before building a cover, and adds
+    those states to the band LPs' X_u samples; the same check passes a B that is negative on
+    all of X_u and positive on Theta."""
+    s = load_system(BENCH / "unstable_lds.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    stage = NR.BandStage(s, bnn, 2, 5, 0, 1000, quiet)
+    basis = stage.lp.basis
+    c, sc = stage.lp.c, stage.lp.s
+    # B_y = 1 - |y|^2 in the LP's scaled coordinates, and that B plus a bump 3 y_1
+    good = np.array([1.0 if sum(e) == 0 else -1.0 if sorted(e) == [0, 2] else 0.0 for e in basis])
+    t, u = stage.sign_failures(good)
+    theta_y = (stage.dense_theta - c) / sc
+    unsafe_y = (stage.dense_unsafe - c) / sc
+    # X_u meets Psi = [-1.2, 1.2]^2 on its faces, where |y|^2 >= (1.2 / 1.1875)^2 > 1
+    assert len(unsafe_y) and (np.sum(unsafe_y ** 2, axis=1) > 1.02).all()
+    assert (np.sum(theta_y ** 2, axis=1) < 1).all()
+    assert len(t) == 0 and len(u) == 0
+    bump = good + np.array([3.0 if e == (1, 0) else 0.0 for e in basis])
+    before = len(stage.lp.samples.unsafe)
+    verdict = stage.verify(bump, 0.0)
+    assert verdict is not True and len(verdict) == 0
+    added = stage.lp.samples.unsafe[before:]
+    assert 0 < len(added) <= NR.SIGN_ROWS_ADDED
+    Ma = stage.lp.features(added)[0] @ bump
+    assert (Ma > -float(NR.MARGIN)).all()

@@ -32,7 +32,7 @@ from certsym.io import certificate
 from certsym.io.system import System, dynamics_function, sample_region
 from certsym.phase1 import exact as X
 from certsym.phase1.problem import make_problem, scaling
-from certsym.phase1.proof import barrier_section, prove_set_claims
+from certsym.phase1.proof import MARGIN, barrier_section, prove_set_claims
 from certsym.phase2.cover import build_cover, cover_root
 from certsym.phase2.leaf_tests import LeafTests
 from certsym.phase2.network_bounds import network_range, weight_box
@@ -383,12 +383,39 @@ class BandStage:
         self.lp = NetworkBarrierLP(system, bnn, deg, samples)
         self.lp.smooth = smooth      # the continuation at a higher degree uses the second stage
         self.budget = min(max_boxes, VERIFY_BOXES.get(n, 200_000))
+        # dense states of Theta and X_u (in the domain) for the float sign check of verify
+        rng = np.random.default_rng(seed + 3)
+        self.dense_theta = np.vstack([sample_region(system.initial, rng, SIGN_CHECK_STATES),
+                                      Samples._corners(system.initial)])
+        self.dense_unsafe = samples._unsafe_samples(rng, SIGN_CHECK_STATES)
 
     def coefficients(self, B: dict) -> np.ndarray:
         return np.array([B.get(e, 0.0) for e in self.lp.basis])
 
+    def sign_failures(self, b) -> tuple:
+        """The dense states where B's sign already rules out the exact set claims (B >= eps on
+        Theta, B <= -eps on X_u, eps = proof.MARGIN), in float: (on Theta, on X_u)."""
+        eps = float(MARGIN)
+        t = self.dense_theta[self.lp.features(self.dense_theta)[0] @ b < eps]
+        u = self.dense_unsafe[self.lp.features(self.dense_unsafe)[0] @ b > -eps]
+        return t, u
+
     def verify(self, b, r):
-        """True if the cover at r is complete for B, else the open leaves' centres."""
+        """True if the cover at r is complete for B, else the open leaves' centres. First a
+        float check of B's sign on dense states of Theta and X_u: where it fails, no set claim
+        can be proved, so those states join the band LPs' sign rows (samples.theta,
+        samples.unsafe) and the step fails with no counterexample for the condition (the
+        LP's sparse X_u samples had missed a positive bump of pendulum_all's B on omega >= 2,
+        and every step's set claims then failed, session 17)."""
+        bad_t, bad_u = self.sign_failures(b)
+        if len(bad_t) or len(bad_u):
+            self.log(f"  B's sign fails at {len(bad_t)} sampled states of Theta and {len(bad_u)} of X_u: "
+                     "they join the LP's samples")
+            rng = np.random.default_rng(len(self.lp.samples.unsafe))
+            pick = lambda Z: Z if len(Z) <= SIGN_ROWS_ADDED else Z[rng.choice(len(Z), SIGN_ROWS_ADDED, replace=False)]  # noqa: E731
+            self.lp.samples.theta = np.vstack([self.lp.samples.theta, pick(bad_t)])
+            self.lp.samples.unsafe = np.vstack([self.lp.samples.unsafe, pick(bad_u)])
+            return np.zeros((0, self.n))
         _, B_x = barrier_in_x(dict(zip(self.lp.basis, b)), self.prob.center, self.prob.scale, self.n)
         tests = LeafTests({"B": P.encode(B_x), "dynamics_models": self.models}, self.n, self.lie_ineqs,
                           "state-wise")
@@ -505,5 +532,7 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
 
 
 BAND_SAMPLES = {1: 4000, 2: 20000, 3: 30000, 4: 40000}
+SIGN_CHECK_STATES = 4000  # BandStage.verify: dense states per face and slab of X_u (x4 for a box or ball), and of Theta
+SIGN_ROWS_ADDED = 400     # at most this many failing states of each set join the LP's samples per step
 CONTINUE_UP_TO_N = 3     # up to this many states the homotopy continues at degree deg_B + 2
 VERIFY_BOXES = {1: 20_000, 2: 60_000, 3: 150_000, 4: 200_000}
