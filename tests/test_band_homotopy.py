@@ -267,52 +267,16 @@ def test_band_lps_get_dense_sign_rows_of_their_own():
     assert k == NR.SIGN_CHECK_STATES          # 2-D, degree 8: 9 x 4000 rows x 45 < 3e6
     assert len(sm.unsafe) >= 8 * k and len(sm.theta) >= k
     assert 9 * k * nb <= NR.LP_SIGN_ENTRIES
-    # none of the check's random states is a row of the LP (Theta's 4 corners are in both; the
-    # rims are evenly spaced points, the check's the midpoints of the LP's on each edge)
+    # none of the check's random states is a row of the LP (Theta's 4 corners are in both)
     rows = {tuple(x) for x in np.vstack([sm.theta, sm.unsafe])}
     corners = {tuple(x) for x in NR.Samples._corners(s.initial)}
-    n_rand = len(stage.dense_unsafe) - len(sm.unsafe_rims(between=True))
-    check = [tuple(x) for x in np.vstack([stage.dense_theta, stage.dense_unsafe[:n_rand]])]
+    check = [tuple(x) for x in np.vstack([stage.dense_theta, stage.dense_unsafe])]
     assert len(corners) == 4 and not any(x in rows for x in check if x not in corners)
     # every LP X_u state lies outside the safe box and inside the domain
     th, om = sm.unsafe[:, 0], sm.unsafe[:, 1]
     assert ((np.abs(th) >= 0.9 - 1e-12) | (np.abs(om) >= 2 - 1e-12)).all()
     assert (np.abs(th) <= np.pi + 1e-12).all() and (np.abs(om) <= 8 + 1e-12).all()
-    # the rims: every corner of the 4 slabs of X_u in the domain is among the LP's states
-    for lo, hi in ((0.9, np.pi), (-np.pi, -0.9)):
-        for om in (-8.0, 8.0):
-            assert any(np.allclose(x, (lo, om)) for x in sm.unsafe)
-            assert any(np.allclose(x, (hi, om)) for x in sm.unsafe)
     # a 7-state system with a degree-4 basis gets fewer rows, within the cap
     big = NR._dense_rows(s, sm, 330)
     assert big * 9 * 330 <= NR.LP_SIGN_ENTRIES and big < NR.SIGN_CHECK_STATES
 
-
-def test_a_sign_failure_re_solves_the_LP_without_using_a_round(monkeypatch):
-    """repaired_band_lp solves again while lp.sign_repair finds (and adds) states of the wrong
-    sign, at most SIGN_RETRIES more times, and returns the last LP's B."""
-    calls, repairs = [], []
-
-    def lp_stub(lp, bref, r, extra, rng):
-        calls.append(r)
-        return np.array([float(len(calls))]), 0.5
-
-    class LP:
-        def sign_repair(self, b):
-            repairs.append(float(b[0]))
-            return len(repairs) < 3          # the first two B fail the sign check
-
-    monkeypatch.setattr(band_lp, "best_band_lp", lp_stub)
-    b, t = band_lp.repaired_band_lp(LP(), None, 0.25, None, None)
-    assert calls == [0.25, 0.25, 0.25] and repairs == [1.0, 2.0, 3.0] and b[0] == 3.0 and t == 0.5
-
-    class Always:
-        def sign_repair(self, b):
-            return True
-
-    calls.clear()
-    b, _ = band_lp.repaired_band_lp(Always(), None, 0.0, None, None)
-    assert len(calls) == 1 + band_lp.SIGN_RETRIES and b[0] == 1 + band_lp.SIGN_RETRIES
-    calls.clear()
-    band_lp.repaired_band_lp(object(), None, 0.0, None, None)     # no sign_repair: one LP
-    assert len(calls) == 1

@@ -40,7 +40,6 @@ COEF_CAP_SMOOTH = 1e4    # the cap with the second stage (which keeps the coeffi
 MAX_SIGN_ROWS = 4000     # sign rows outside the band, a random subset
 REGULARIZE = 0.5         # second stage: this fraction of the best margin, least sum |coefficients|
 PROXIMAL = 0.5           # second stage of a seeded homotopy: this fraction, nearest to B_ref
-SIGN_RETRIES = 4         # LPs re-solved after B's sign failed on dense states (repaired_band_lp)
 SECOND_STAGE_TIME = 20.0  # seconds for a second-stage LP (HiGHS stops; the first stage's B is kept)
 
 
@@ -143,22 +142,6 @@ def best_band_lp(lp, bref, r, extra, rng):
     return best[0], best[1]
 
 
-def repaired_band_lp(lp, bref, r, extra, rng, retries: int = None):
-    """best_band_lp, then, while `lp.sign_repair(b)` finds states of Theta or X_u where the
-    B found has the wrong sign (and adds them to the LP's sign rows), solved again: at most
-    `retries` (SIGN_RETRIES) more LPs, none of which uses up a counterexample round (such a B
-    is ruled out before any cover; at pendulum_all's degree 6 every round of the start had
-    been spent on one to twelve such states)."""
-    retries = SIGN_RETRIES if retries is None else retries
-    b, t = best_band_lp(lp, bref, r, extra, rng)
-    repair = getattr(lp, "sign_repair", None)
-    for _ in range(retries if repair is not None else 0):
-        if b is None or t <= 0 or not repair(b):
-            break
-        b, t = best_band_lp(lp, bref, r, extra, rng)
-    return b, t
-
-
 def _lie_features(lp):
     """The features of the fixed Lie-region samples, computed once per sample set."""
     key = (id(lp.samples.lie), len(lp.samples.lie))
@@ -206,7 +189,7 @@ def homotopy(lp, b0: np.ndarray, verify, log, step: float = 1.0, r_max: float = 
             break
         if k:       # the candidate's open leaves; b0's own lie on b0's zero set, with no side
             extra = _more(extra, verdict, rng)
-        b, t = repaired_band_lp(lp, b0, 0.0, extra, rng)
+        b, t = best_band_lp(lp, b0, 0.0, extra, rng)
         log(f"  band LP r = 0 round {k + 1}: cover open ({len(verdict)} leaves); new margin {t:.3g}")
         if b is None or t <= t_min or (deadline is not None and time.time() > deadline):
             return []
@@ -243,7 +226,7 @@ def _grow(lp, steps, verify, log, step, r_max, min_step, rounds, t_min, deadline
         for k in range(0 if ok else rounds):
             progress.phase(f"network route: band LP at r = {r:.4g} (round {k + 1} of {rounds}; "
                            f"verified r = {r_ok:.4g})")
-            b, t = repaired_band_lp(lp, bref, r, extra, rng)
+            b, t = best_band_lp(lp, bref, r, extra, rng)
             if b is None or t <= t_min:
                 log(f"  band LP r = {r:.4g}: no margin ({t:.3g})")
                 break

@@ -91,32 +91,6 @@ class Samples:
             return
         self.theta = np.vstack([self.theta, rim])
 
-    def unsafe_rims(self, cap: int = 8000, between: bool = False) -> np.ndarray:
-        """The edges of the boxes on which the unsafe claims are proved (each slab of an
-        outside_box piece within the domain's box, a box piece cut to it), as evenly spaced
-        points, at most about cap in all; with `between`, the midpoints of those points
-        instead (the check's states, apart from the LP's). A B of degree 8 is steepest at the
-        domain's corners and edges, where uniform samples of the slab seldom fall."""
-        dom = [(float(a), float(b)) for a, b in self.system.domain.bounding_box()]
-        boxes = []
-        for region in self.system.unsafe:
-            if region.kind == "outside_box":
-                for i, (lo, hi) in enumerate(region.box):
-                    for side, end in ((float(lo), dom[i][0]), (float(hi), dom[i][1])):
-                        if end != side:
-                            b = list(dom)
-                            b[i] = (min(side, end), max(side, end))
-                            boxes.append(b)
-            elif region.kind == "box":
-                b = [(max(float(a), d[0]), min(float(c), d[1])) for (a, c), d in zip(region.box, dom)]
-                if all(a <= c for a, c in b):
-                    boxes.append(b)
-        n = self.system.n
-        if not boxes:
-            return np.zeros((0, n))
-        k = max(3, min(161, cap // max(len(boxes) * n * 2 ** (n - 1), 1)))
-        return np.vstack([_box_rim(b, k, between) for b in boxes])
-
     def _in_lie(self, Xs):
         ok = np.ones(len(Xs), bool)
         for g in self.lie_tests:
@@ -408,14 +382,12 @@ class BandStage:
         samples = Samples(system, np.random.default_rng(seed + 2), BAND_SAMPLES.get(n, 40000))
         self.lp = NetworkBarrierLP(system, bnn, deg, samples)
         self.lp.smooth = smooth      # the continuation at a higher degree uses the second stage
-        self.lp.sign_repair = self.sign_repair    # band_lp.repaired_band_lp re-solves on a sign failure
         self.budget = min(max_boxes, VERIFY_BOXES.get(n, 200_000))
         # dense states of Theta and X_u (in the domain) for the float sign check of verify
         rng = np.random.default_rng(seed + 3)
         self.dense_theta = np.vstack([sample_region(system.initial, rng, SIGN_CHECK_STATES),
                                       Samples._corners(system.initial)])
-        self.dense_unsafe = np.vstack([samples._unsafe_samples(rng, SIGN_CHECK_STATES),
-                                       samples.unsafe_rims(between=True)])
+        self.dense_unsafe = samples._unsafe_samples(rng, SIGN_CHECK_STATES)
         # the band LPs' own dense sign rows (states independent of the check's), as many per
         # face and slab as LP_SIGN_ENTRIES allows: with 400 per slab the LP's B had bumps of the
         # wrong sign between them, and 9 counterexample rounds of new bumps used up the start
@@ -424,9 +396,7 @@ class BandStage:
         if k:
             rng_lp = np.random.default_rng(seed + 4)
             samples.theta = np.vstack([samples.theta, sample_region(system.initial, rng_lp, k)])
-            rims = samples.unsafe_rims()
-            samples.unsafe = np.vstack([samples.unsafe, samples._unsafe_samples(rng_lp, k)]
-                                       + ([rims] if len(rims) * len(self.lp.basis) <= LP_SIGN_ENTRIES else []))
+            samples.unsafe = np.vstack([samples.unsafe, samples._unsafe_samples(rng_lp, k)])
 
     def coefficients(self, B: dict) -> np.ndarray:
         return np.array([B.get(e, 0.0) for e in self.lp.basis])
@@ -577,24 +547,6 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
                        f"{failures[-1] if failures else 'no candidate'}")
 
 
-BAND_SAMPLES = {1: 4000, 2: 20000, 3: 30000, 4: 40000}
-def _box_rim(box, k: int, between: bool = False) -> np.ndarray:
-    """k evenly spaced points on each edge of a box (its corners included), or with `between`
-    the k - 1 midpoints of those points on each edge."""
-    n = len(box)
-    rim = []
-    for i in range(n):
-        t = np.linspace(box[i][0], box[i][1], k)
-        if between:
-            t = (t[1:] + t[:-1]) / 2
-        for rest in itertools.product(*[box[j] for j in range(n) if j != i]):
-            E = np.empty((len(t), n))
-            E[:, [j for j in range(n) if j != i]] = rest
-            E[:, i] = t
-            rim.append(E)
-    return np.vstack(rim)
-
-
 def _dense_rows(system, samples, nb: int) -> int:
     """States per face and slab of X_u (and of Theta) for the band LPs' sign rows: up to
     SIGN_CHECK_STATES, fewer when the rows times the basis would exceed LP_SIGN_ENTRIES."""
@@ -603,6 +555,7 @@ def _dense_rows(system, samples, nb: int) -> int:
     return k if k >= 100 else 0
 
 
+BAND_SAMPLES = {1: 4000, 2: 20000, 3: 30000, 4: 40000}
 LP_SIGN_ENTRIES = 3_000_000   # the band LPs' dense sign rows times the basis size, at most
 SIGN_CHECK_STATES = 4000  # BandStage.verify: dense states per face and slab of X_u (x4 for a box or ball), and of Theta
 SIGN_ROWS_ADDED = 400     # at most this many failing states of each set join the LP's samples per step
