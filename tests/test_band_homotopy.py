@@ -280,3 +280,27 @@ def test_band_lps_get_dense_sign_rows_of_their_own():
     big = NR._dense_rows(s, sm, 330)
     assert big * 9 * 330 <= NR.LP_SIGN_ENTRIES and big < NR.SIGN_CHECK_STATES
 
+
+
+def test_the_homotopy_leaves_the_claims_and_phase_2_their_share(monkeypatch):
+    """With an end time, the radius homotopy's deadline keeps HOMOTOPY_RESERVE of the route's
+    time for the set claims and phase 2 (unstable_lds and pendulum: a homotopy that ran to the
+    route's end left none, and `certsym bench` certified neither within 300 s)."""
+    import time as _time
+    s = load_system(BENCH / "unstable_lds.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    seen = []
+
+    def homotopy_stub(lp, b0, verify, log, **kw):
+        seen.append(kw["deadline"])
+        return []
+
+    monkeypatch.setattr(band_lp, "homotopy", homotopy_stub)
+    t0 = _time.time()
+    end = t0 + 100.0
+    with pytest.raises(NR.NotCertified):
+        NR.certify(s, bnn, deg_B=2, log=quiet, improve_budget=1000.0, end=end,
+                   seed_barrier=1 - s.xs[0] ** 2 - s.xs[1] ** 2)
+    t1 = _time.time()      # certify's own start lies between t0 and t1
+    R = NR.HOMOTOPY_RESERVE
+    assert seen and all(end - R * (end - t0) <= d <= end - R * (end - t1) for d in seen)

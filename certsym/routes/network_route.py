@@ -391,8 +391,9 @@ class BandStage:
         # the band LPs' own dense sign rows (states independent of the check's), as many per
         # face and slab as LP_SIGN_ENTRIES allows: with 400 per slab the LP's B had bumps of the
         # wrong sign between them, and 9 counterexample rounds of new bumps used up the start
-        # at r = 0 (pendulum_all, degree 8, session 18)
-        k = _dense_rows(system, samples, len(self.lp.basis))
+        # at r = 0 (pendulum_all, degree 8, session 18); from degree 6 on, where B is wiggly
+        # enough for that (at degree 4 the rows only slowed the LPs of 2-D and 3-D rows down)
+        k = _dense_rows(system, samples, len(self.lp.basis)) if deg >= DENSE_ROWS_FROM_DEGREE else 0
         if k:
             rng_lp = np.random.default_rng(seed + 4)
             samples.theta = np.vstack([samples.theta, sample_region(system.initial, rng_lp, k)])
@@ -484,6 +485,8 @@ def certify(system: System, bnn, deg_B: int = 4, taylor_degree: int = 5, seed: i
         candidates = [(0.0, None, seed_in_y(system, seed_barrier, deg_B))]
     degrees = degrees or ([deg_B, deg_B + 2] if system.n <= CONTINUE_UP_TO_N else [deg_B])
     homotopy_end = until(improve_budget)
+    if end is not None:    # the set claims and phase 2 keep HOMOTOPY_RESERVE of the route's time
+        homotopy_end = min(homotopy_end, end - HOMOTOPY_RESERVE * max(end - t0, 0.0))
     failures = []
     for _, _, B_num in candidates:        # at r = 0 (steps=0): one candidate
         steps, r_ok, B_ok = [], None, B_num
@@ -556,6 +559,8 @@ def _dense_rows(system, samples, nb: int) -> int:
 
 
 BAND_SAMPLES = {1: 4000, 2: 20000, 3: 30000, 4: 40000}
+DENSE_ROWS_FROM_DEGREE = 6   # B's degree from which the band LPs get dense sign rows
+HOMOTOPY_RESERVE = 0.2        # of the route's time (to `end`), kept from the homotopy for the claims and phase 2
 LP_SIGN_ENTRIES = 3_000_000   # the band LPs' dense sign rows times the basis size, at most
 SIGN_CHECK_STATES = 4000  # BandStage.verify: dense states per face and slab of X_u (x4 for a box or ball), and of Theta
 SIGN_ROWS_ADDED = 400     # at most this many failing states of each set join the LP's samples per step
