@@ -276,10 +276,9 @@ def test_band_lps_get_dense_sign_rows_of_their_own():
     th, om = sm.unsafe[:, 0], sm.unsafe[:, 1]
     assert ((np.abs(th) >= 0.9 - 1e-12) | (np.abs(om) >= 2 - 1e-12)).all()
     assert (np.abs(th) <= np.pi + 1e-12).all() and (np.abs(om) <= 8 + 1e-12).all()
-    # a 7-state system with a degree-4 basis gets fewer rows, within the cap
+    # a basis of 330 monomials (7 states, degree 4) gets fewer rows, within the cap
     big = NR._dense_rows(s, sm, 330)
     assert big * 9 * 330 <= NR.LP_SIGN_ENTRIES and big < NR.SIGN_CHECK_STATES
-
 
 
 def test_the_homotopy_leaves_the_claims_and_phase_2_their_share(monkeypatch):

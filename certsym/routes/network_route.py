@@ -391,8 +391,8 @@ class BandStage:
         # the band LPs' own dense sign rows (states independent of the check's), as many per
         # face and slab as LP_SIGN_ENTRIES allows: with 400 per slab the LP's B had bumps of the
         # wrong sign between them, and 9 counterexample rounds of new bumps used up the start
-        # at r = 0 (pendulum_all, degree 8, session 18); from degree 6 on, where B is wiggly
-        # enough for that (at degree 4 the rows only slowed the LPs of 2-D and 3-D rows down)
+        # at r = 0 (pendulum_all, degree 8, session 18); from degree 6 on only (with them at
+        # degree 4 too, bench certified neither unstable_lds nor pendulum within 300 s)
         k = _dense_rows(system, samples, len(self.lp.basis)) if deg >= DENSE_ROWS_FROM_DEGREE else 0
         if k:
             rng_lp = np.random.default_rng(seed + 4)
