@@ -5,6 +5,7 @@ import ast
 import copy
 import json
 import random
+import re
 from fractions import Fraction
 from pathlib import Path
 
@@ -128,12 +129,16 @@ def test_refute_reports_not_refuted(tmp_path, capsys):
 
 # ----------------------------------------------------------------------------- the committed files
 
-COMMITTED = ["collision_avoidance", "collision_avoidance_all", "unstable_lds_all", "lalo20", "pendulum_all"]
+COMMITTED = ["collision_avoidance", "collision_avoidance_all", "unstable_lds_all", "lalo20", "pendulum_all",
+             "unstable_lds_all_r0.69"]
 
 
 @pytest.mark.parametrize("name", COMMITTED)
 def test_committed_refutations_check(name):
-    refuted(load(name), BENCH / f"{name}.toml")
+    v = refuted(load(name), BENCH / f"{re.sub(r'_r[0-9.]+$', '', name)}.toml")
+    if name == "unstable_lds_all_r0.69":
+        # W(0.69) is unsafe: 0.625, the committed certificate's box_radius, is 0.906 of it
+        assert v["radius"] == "69/100" and float(v["time"]) > 60
 
 
 def test_tamper_x0_outside_theta():

@@ -76,6 +76,21 @@ def test_range_ends_are_attained_by_vertices_of_W():
         assert np.all(y >= lo - 1e-9) and np.all(y <= hi + 1e-9)
 
 
+def test_extreme_vertex_is_extreme_everywhere_behind_a_fixed_relu_layer():
+    """With the fixed layer [x, -x] in front (h0 >= 0), the vertex that minimizes u at one state
+    minimizes it at every state: ties (units off at that state) go to the corner that is extreme
+    wherever they are on. unstable_lds_all's constant-weight refutation at r = 0.69 is this
+    vertex; the first-index tie-break gave u = 0.067 instead of the minimum -0.032 at
+    (-0.8, -0.05), and that vertex's closed loop never reached X_u."""
+    s, bnn = _load("unstable_lds_all")
+    W = weight_box(bnn, Fraction(65, 100))
+    X = np.vstack([np.random.default_rng(3).uniform(-1.2, 1.2, (200, 2)), [[-0.8, -0.05]]])
+    lo, hi = network_range(bnn, W, X, X)
+    for end, ref in (("lo", lo), ("hi", hi)):
+        prm = extremal_weights(bnn, W, np.array([-0.4, -0.4]), end)
+        assert np.allclose(bnn.forward(X, prm), ref, rtol=0, atol=1e-9)
+
+
 def test_lo_attack_replays_with_an_adaptive_integrator():
     """pendulum_all at the paper's r_S = 2.4: always u_lo(x) reaches X_u, and so does the same
     feedback integrated independently by simulate (solve_ivp)."""

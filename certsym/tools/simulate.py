@@ -472,6 +472,15 @@ def extremal_weights(bnn, W, x: np.ndarray, end: str) -> dict[str, np.ndarray]:
     terms = h_ends[:, None, :] * w1_ends[None, :, :]                          # (2, 2, H)
     flat = (s * terms).reshape(4, -1)
     pick = np.argmax(flat, 0)
+    # Ties (a unit inactive at x at both ends, say) go to the corner that is extreme wherever
+    # the unit's inputs keep the signs they have at x: the output weight's extreme end, and the
+    # larger pre-activation exactly when that weight pushes the output the way wanted. With a
+    # fixed ReLU layer in front (h0 >= 0 everywhere) that vertex minimizes (maximizes) u at
+    # every state at once, which a constant-weight attack needs (unstable_lds_all).
+    iw_g = np.full(len(pick), 1 if s > 0 else 0)
+    ia_g = (s * w1_ends[iw_g, np.arange(len(pick))] > 0).astype(int)
+    pick = np.where(flat[2 * ia_g + iw_g, np.arange(len(pick))] >= flat[pick, np.arange(len(pick))],
+                    2 * ia_g + iw_g, pick)
     ia, iw = pick // 2, pick % 2
     return {"W_0": np.where(ia[None, :] == 1, W0_max, W0_min),
             "b_0": np.where(ia == 1, hi["b_0"], lo["b_0"]),
