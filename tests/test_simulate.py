@@ -78,8 +78,8 @@ def test_range_ends_are_attained_by_vertices_of_W():
 
 def test_extreme_vertex_is_extreme_everywhere_behind_a_fixed_relu_layer():
     """With the fixed layer [x, -x] in front (h0 >= 0), the vertex that minimizes u at one state
-    minimizes it at every state: ties (units off at that state) go to the corner that is extreme
-    wherever they are on. unstable_lds_all's constant-weight refutation at r = 0.69 is this
+    minimizes it at every state when ties (units off at that state) go to the corner that is
+    extreme wherever they are on. unstable_lds_all's constant-weight refutation at r = 0.69 is this
     vertex; the first-index tie-break gave u = 0.067 instead of the minimum -0.032 at
     (-0.8, -0.05), and that vertex's closed loop never reached X_u."""
     s, bnn = _load("unstable_lds_all")
@@ -87,8 +87,12 @@ def test_extreme_vertex_is_extreme_everywhere_behind_a_fixed_relu_layer():
     X = np.vstack([np.random.default_rng(3).uniform(-1.2, 1.2, (200, 2)), [[-0.8, -0.05]]])
     lo, hi = network_range(bnn, W, X, X)
     for end, ref in (("lo", lo), ("hi", hi)):
-        prm = extremal_weights(bnn, W, np.array([-0.4, -0.4]), end)
+        prm = extremal_weights(bnn, W, np.array([-0.4, -0.4]), end, ties="everywhere")
         assert np.allclose(bnn.forward(X, prm), ref, rtol=0, atol=1e-9)
+    # the first-corner tie-break (kept first in vertex_candidates, so that the committed
+    # refutations are found again) is extreme at the start only
+    first = extremal_weights(bnn, W, np.array([-0.4, -0.4]), "lo")
+    assert bnn.forward(X[-1:], first)[0] > lo[-1] + 0.05
 
 
 def test_lo_attack_replays_with_an_adaptive_integrator():

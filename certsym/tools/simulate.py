@@ -105,14 +105,17 @@ def first_hit(system: System, control, x0, t_final: float, unsafe: list):
 def vertex_candidates(bnn, radius, points, rng, n_random: int = 20) -> list:
     """(label, parameter arrays) of vertices of W(radius) = mu +- radius sigma: those at which
     the output is smallest and largest at each of `points` (extremal_weights), then n_random
-    random vertices."""
+    random vertices, then the extreme vertices again with ties broken towards the corners
+    extreme wherever a unit is on (last, so that earlier searches find what they found)."""
     W = weight_box(bnn, Fraction(radius))
-    cands = [(f"the vertex of W {'minimizing' if e == 'lo' else 'maximizing'} u at {np.round(p, 4).tolist()}",
-              extremal_weights(bnn, W, p, e)) for p in points for e in ("lo", "hi")]
+    name = lambda e, p: f"the vertex of W {'minimizing' if e == 'lo' else 'maximizing'} u at {np.round(p, 4).tolist()}"  # noqa: E731
+    cands = [(name(e, p), extremal_weights(bnn, W, p, e)) for p in points for e in ("lo", "hi")]
     mu, sd = bnn.mean_vector(), bnn.std_vector()
     for i in range(n_random):
         w = mu + float(radius) * sd * rng.choice([-1.0, 1.0], size=len(mu))
         cands.append((f"random vertex {i} of W", bnn.params_from_vector(w)))
+    cands += [(name(e, p) + " (ties: extreme wherever on)", extremal_weights(bnn, W, p, e, ties="everywhere"))
+              for p in points for e in ("lo", "hi")]
     return cands
 
 
@@ -454,11 +457,13 @@ def smallest_adversarial_radius(system: System, bnn, r_hi: float = 16.0, steps: 
     return hi, hit
 
 
-def extremal_weights(bnn, W, x: np.ndarray, end: str) -> dict[str, np.ndarray]:
+def extremal_weights(bnn, W, x: np.ndarray, end: str, ties: str = "first") -> dict[str, np.ndarray]:
     """Full parameter arrays of a vertex of the weight box W at which the network output at
     the state x is smallest (end = "lo") or largest ("hi"): per hidden unit the corner of
     (pre-activation end, output weight end) that makes its term extreme (the terms depend on
-    disjoint weights, so this is exact up to rounding)."""
+    disjoint weights, so this is exact up to rounding). Ties (a unit off at x at both ends)
+    go to the first corner (ties = "first") or to the corner that is extreme wherever the
+    unit's inputs keep their signs at x (ties = "everywhere")."""
     s = -1.0 if end == "lo" else 1.0
     h0 = np.asarray(bnn._first(np.asarray(x, float)[None, :]))[0]
     lo, hi = W.lo, W.hi
@@ -472,15 +477,14 @@ def extremal_weights(bnn, W, x: np.ndarray, end: str) -> dict[str, np.ndarray]:
     terms = h_ends[:, None, :] * w1_ends[None, :, :]                          # (2, 2, H)
     flat = (s * terms).reshape(4, -1)
     pick = np.argmax(flat, 0)
-    # Ties (a unit inactive at x at both ends, say) go to the corner that is extreme wherever
-    # the unit's inputs keep the signs they have at x: the output weight's extreme end, and the
-    # larger pre-activation exactly when that weight pushes the output the way wanted. With a
-    # fixed ReLU layer in front (h0 >= 0 everywhere) that vertex minimizes (maximizes) u at
-    # every state at once, which a constant-weight attack needs (unstable_lds_all).
-    iw_g = np.full(len(pick), 1 if s > 0 else 0)
-    ia_g = (s * w1_ends[iw_g, np.arange(len(pick))] > 0).astype(int)
-    pick = np.where(flat[2 * ia_g + iw_g, np.arange(len(pick))] >= flat[pick, np.arange(len(pick))],
-                    2 * ia_g + iw_g, pick)
+    if ties == "everywhere":
+        # the output weight's extreme end, and the larger pre-activation exactly when that
+        # weight pushes the output the way wanted: with a fixed ReLU layer in front (h0 >= 0
+        # everywhere) this vertex is extreme at every state at once (unstable_lds_all)
+        iw_g = np.full(len(pick), 1 if s > 0 else 0)
+        ia_g = (s * w1_ends[iw_g, np.arange(len(pick))] > 0).astype(int)
+        pick = np.where(flat[2 * ia_g + iw_g, np.arange(len(pick))] >= flat[pick, np.arange(len(pick))],
+                        2 * ia_g + iw_g, pick)
     ia, iw = pick // 2, pick % 2
     return {"W_0": np.where(ia[None, :] == 1, W0_max, W0_min),
             "b_0": np.where(ia == 1, hi["b_0"], lo["b_0"]),
