@@ -408,7 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "(R = 0, the mean weights; default)")
     rf.add_argument("-o", "--output", default=None, help="the refutation file (default: certificates/refutations/NAME.json)")
     rf.add_argument("--samples", type=int, default=100, help="sampled starts in Theta, plus its corners (default 100)")
-    rf.add_argument("--time", type=float, default=10.0, help="simulated horizon of the search (default 10)")
+    rf.add_argument("--time", type=float, default=10.0,
+                    help="simulated horizon of the search (default 10; raise it for slow escapes)")
     rf.add_argument("--order", type=int, default=16, help="Taylor order of the smooth steps (default 16)")
     rf.add_argument("--prec", type=int, default=128, help="arb precision in bits (default 128)")
     rf.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
@@ -427,7 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --radius R: bisection on [0, R] for the smallest radius at which "
                         "the attack succeeds (an upper bound of the safe radii, float evidence)")
     f.add_argument("--search-steps", type=int, default=8, help="bisection steps of --search (default 8)")
-    f.add_argument("--time", type=float, default=10.0, help="simulated horizon in time units (default 10)")
+    f.add_argument("--time", type=float, default=10.0,
+                   help="simulated horizon in time units (default 10; a slow escape needs more: "
+                        "unstable_lds_all's takes 65 time units at r = 0.69, 135 at 0.65)")
     f.add_argument("--seed", type=int, default=0, help="seed of the sampled starts and weights (default 0)")
     f.set_defaults(func=cmd_falsify)
     it = sub.add_parser("import-torch", help="convert a PyTorch BNN (mean and std tensors, or a Pyro AutoNormal "
