@@ -118,6 +118,18 @@ def test_refute_bad_radius(tmp_path, capsys):
         assert capsys.readouterr().err.startswith("certsym: error:")
 
 
+def test_refute_rejects_dynamics_the_enclosure_cannot_read(tmp_path, capsys):
+    """A negative power (bicycle_steering_box's d/du has cos(x3)**(-2)) stops the command at
+    once, before the search, with one line and exit 2 (it ended in a traceback, session 19)."""
+    toml = tiny_system(tmp_path)
+    toml.write_text(toml.read_text().replace('x1 = "0.2 + u"', 'x1 = "0.2 + u/cos(x2)**2"'))
+    out = tmp_path / "ref.json"
+    assert cli_main(["refute", str(toml), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("certsym: error: tiny: the refutation checker cannot enclose") and "cos(x2)**(-2)" in err[-1]
+    assert len(err) == 2 and "Traceback" not in err[0] and not out.exists()   # the header line, then the error
+
+
 def test_refute_reports_not_refuted(tmp_path, capsys):
     toml = tiny_system(tmp_path)
     text = toml.read_text().replace('box = [["1", "2"], ["-2", "2"]]', 'box = [["-2", "-1.5"], ["-2", "2"]]')

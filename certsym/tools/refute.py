@@ -26,6 +26,7 @@ import numpy as np
 
 from certsym.checker import enclosure as CE, refutation as CR
 from certsym.checker.arithmetic import ARB_PRECS, MAX_ORDER, arb_ball, arb_precision
+from certsym.checker.values import Malformed
 from certsym.errors import CertsymError, NotCertified
 from certsym.io.certificate import atomic_write_text, relative_system_file, validate_exact
 from certsym.phase2.section import network_json
@@ -339,6 +340,12 @@ def refute(system, bnn, R: Fraction, out=None, rng=None, log=print, samples: int
         raise CertsymError(f"--order: expected 2 to {MAX_ORDER}, got {order}")
     if not ARB_PRECS[0] <= prec <= ARB_PRECS[1]:
         raise CertsymError(f"--prec: expected {ARB_PRECS[0]} to {ARB_PRECS[1]} bits, got {prec}")
+    # before any search: the checker's enclosure must be able to read the closed loop (a
+    # negative power, from d/du of tan(x3 + u) say, is not supported; bicycle_steering_box)
+    try:
+        CR.load(header(system, bnn, R, vertex(bnn, R, None), [Fraction(0)] * system.n, prec), None, [], {})
+    except Malformed as exc:
+        raise CertsymError(f"{system.name}: the refutation checker cannot enclose this closed loop: {exc}") from None
     rng = np.random.default_rng(0) if rng is None else rng
     t0 = time.time()
     failures = []
