@@ -142,7 +142,8 @@ def test_refute_reports_not_refuted(tmp_path, capsys):
 # ----------------------------------------------------------------------------- the committed files
 
 COMMITTED = ["collision_avoidance", "collision_avoidance_all", "unstable_lds_all", "lalo20", "pendulum_all",
-             "unstable_lds_all_r0.69", "pendulum_all_r0.3604", "lalo20_r2.42"]
+             "unstable_lds_all_r0.69", "pendulum_all_r0.3604", "lalo20_r2.42", "unstable_lds_r3.6875",
+             "dubins_car_r6.1875", "oscillator_r3.625"]
 
 
 @pytest.mark.parametrize("name", COMMITTED)
