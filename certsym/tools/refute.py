@@ -341,7 +341,7 @@ def refute(system, bnn, R: Fraction, out=None, rng=None, log=print, samples: int
     if not ARB_PRECS[0] <= prec <= ARB_PRECS[1]:
         raise CertsymError(f"--prec: expected {ARB_PRECS[0]} to {ARB_PRECS[1]} bits, got {prec}")
     # before any search: the checker's enclosure must be able to read the closed loop (a
-    # negative power, from d/du of tan(x3 + u) say, is not supported; bicycle_steering_box)
+    # negative power, like bicycle_steering_box's u/cos(x3)**2, is not supported)
     try:
         CR.load(header(system, bnn, R, vertex(bnn, R, None), [Fraction(0)] * system.n, prec), None, [], {})
     except Malformed as exc:

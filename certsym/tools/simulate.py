@@ -464,6 +464,8 @@ def extremal_weights(bnn, W, x: np.ndarray, end: str, ties: str = "first") -> di
     disjoint weights, so this is exact up to rounding). Ties (a unit off at x at both ends)
     go to the first corner (ties = "first") or to the corner that is extreme wherever the
     unit's inputs keep their signs at x (ties = "everywhere")."""
+    if ties not in ("first", "everywhere"):
+        raise ValueError(f"ties: expected 'first' or 'everywhere', got {ties!r}")
     s = -1.0 if end == "lo" else 1.0
     h0 = np.asarray(bnn._first(np.asarray(x, float)[None, :]))[0]
     lo, hi = W.lo, W.hi
