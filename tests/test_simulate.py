@@ -79,9 +79,9 @@ def test_range_ends_are_attained_by_vertices_of_W():
 def test_extreme_vertex_is_extreme_everywhere_behind_a_fixed_relu_layer():
     """With the fixed layer [x, -x] in front (h0 >= 0), the vertex that minimizes u at one state
     minimizes it at every state when ties (units off at that state) go to the corner that is
-    extreme wherever they are on. unstable_lds_all's constant-weight refutation at r = 0.69 is this
-    vertex; the first-index tie-break gave u = 0.067 instead of the minimum -0.032 at
-    (-0.8, -0.05), and that vertex's closed loop never reached X_u."""
+    extreme wherever they are on. At r = 0.65 this vertex's closed loop leaves the safe box
+    (float, t ~ 135), the one the first-index tie-break gave (u = 0.067 instead of the
+    minimum -0.032 at (-0.8, -0.05)) never did within 300 time units."""
     s, bnn = _load("unstable_lds_all")
     W = weight_box(bnn, Fraction(65, 100))
     X = np.vstack([np.random.default_rng(3).uniform(-1.2, 1.2, (200, 2)), [[-0.8, -0.05]]])
