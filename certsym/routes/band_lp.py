@@ -24,11 +24,10 @@ import time
 from fractions import Fraction
 
 import numpy as np
-from scipy.optimize import linprog
 
 from certsym import progress
-from certsym.deadline import highs_options
 from certsym.phase2.network_bounds import network_range, weight_box
+from certsym.routes.lp_rows import linprog_rows
 
 MUS = (4.0, 0.5, 20.0)   # relaxations of the condition away from B = 0 (y units per time), tried in turn
 GOOD_MARGIN = 0.01       # a margin that ends the search over MUS
@@ -87,10 +86,9 @@ def band_lp(lp, bref: np.ndarray, r: float, extra=None, rng=None, k_zero: int = 
                       np.hstack([Mu, ones(len(Mu), 0.1)])])
     tc = np.array([(float(lo) + float(hi)) / 2 for lo, hi in lp.system.initial.bounding_box()])
     Mc, _ = lp.features(tc[None, :])
-    res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A_ub, b_ub=np.zeros(len(A_ub)),
-                  A_eq=np.hstack([Mc, np.zeros((1, 1))]), b_eq=[1.0],
-                  bounds=[(-cap, cap)] * nb + [(None, T_CAP)], method="highs",
-                  options=highs_options())
+    res = linprog_rows(np.r_[np.zeros(nb), -1.0], A_ub, np.zeros(len(A_ub)),
+                       A_eq=np.hstack([Mc, np.zeros((1, 1))]), b_eq=[1.0],
+                       bounds=[(-cap, cap)] * nb + [(None, T_CAP)])
     if res.status != 0:
         return None, -np.inf
     t_best = float(res.x[-1])
@@ -117,11 +115,10 @@ def _nearest(A_ub, Mc, nb, t, cap, bref):
     A = np.vstack([np.hstack([A_ub[:, :nb], np.zeros((k, nb)), A_ub[:, nb:]]),
                    np.hstack([I, -I, np.zeros((nb, 1))]),
                    np.hstack([-I, -I, np.zeros((nb, 1))])])
-    res = linprog(np.r_[np.zeros(nb), np.ones(nb), 0.0], A_ub=A,
-                  b_ub=np.r_[np.zeros(k), bref, -bref],
-                  A_eq=np.hstack([Mc, np.zeros((1, nb + 1))]), b_eq=[1.0],
-                  bounds=[(-cap, cap)] * nb + [(0, None)] * nb + [(t, T_CAP)],
-                  method="highs", options=highs_options(SECOND_STAGE_TIME))
+    res = linprog_rows(np.r_[np.zeros(nb), np.ones(nb), 0.0], A, np.r_[np.zeros(k), bref, -bref],
+                       A_eq=np.hstack([Mc, np.zeros((1, nb + 1))]), b_eq=[1.0],
+                       bounds=[(-cap, cap)] * nb + [(0, None)] * nb + [(t, T_CAP)],
+                       keep=np.arange(k, k + 2 * nb), cap=SECOND_STAGE_TIME)
     return res.x[:nb] if res.status == 0 else None
 
 

@@ -21,12 +21,11 @@ from fractions import Fraction
 
 import numpy as np
 import sympy as sp
-from scipy.optimize import linprog
 
 from tqdm import tqdm
 
 from certsym import progress
-from certsym.deadline import hard, highs_options
+from certsym.deadline import hard
 from certsym.errors import CertsymError, NotCertified
 from certsym.io import certificate
 from certsym.io.system import System, dynamics_function, sample_region
@@ -39,6 +38,7 @@ from certsym.phase2.network_bounds import network_range, weight_box
 from certsym.phase2.section import certify_weights
 from certsym.poly import polynomial as P
 from certsym.routes import band_lp
+from certsym.routes.lp_rows import linprog_rows
 from certsym.version import __version__
 
 
@@ -230,10 +230,9 @@ class NetworkBarrierLP:
                               np.hstack([M, np.zeros((len(M), 1))]),
                               np.hstack([-M, np.zeros((len(M), 1))])])
             b_ub = np.r_[np.zeros(len(rows) + len(Mt) + len(Mu)), v + rho, rho - v]
-            res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A_ub, b_ub=b_ub,
-                          A_eq=np.hstack([Mc, np.zeros((1, 1))]), b_eq=[1.0],
-                          bounds=[(-100, 100)] * nb + [(None, 1.0)], method="highs",
-                          options=highs_options())
+            res = linprog_rows(np.r_[np.zeros(nb), -1.0], A_ub, b_ub,
+                               A_eq=np.hstack([Mc, np.zeros((1, 1))]), b_eq=[1.0],
+                               bounds=[(-100, 100)] * nb + [(None, 1.0)])
             if res.status != 0:
                 break
             bprev, t = res.x[:nb], float(res.x[-1])
@@ -268,8 +267,7 @@ class NetworkBarrierLP:
         Mc, _ = self.features(tc[None, :])
         A_eq = np.hstack([Mc, np.zeros((1, 1))])
         bounds = [(-100, 100)] * nb + [(None, 1.0)]
-        res = linprog(np.r_[np.zeros(nb), -1.0], A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=[1.0],
-                      bounds=bounds, method="highs", options=highs_options())
+        res = linprog_rows(np.r_[np.zeros(nb), -1.0], A_ub, b_ub, A_eq=A_eq, b_eq=[1.0], bounds=bounds)
         if res.status != 0:
             return None, -np.inf
         return dict(zip(self.basis, res.x[:nb])), float(res.x[-1])
