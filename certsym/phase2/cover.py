@@ -46,6 +46,7 @@ class _Grown:
     open_depth: np.ndarray
     too_deep: bool
     level_points: list
+    open_counts: list   # per box: how many of its subtree's nodes are open (None)
 
 
 def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_000,
@@ -92,7 +93,7 @@ def build_cover(tests: LeafTests, bnn, W: WeightBox, root, max_boxes: int = 200_
                 parts[g] = part
         subtrees, opened = [None] * n, [None] * n   # per open box: its subtree, its open boxes
         for k, part in zip(groups, parts):
-            at = np.cumsum([0] + [sum(node is None for node in t) for t in part.trees])
+            at = np.cumsum([0] + part.open_counts)   # kernel: counted where the subtrees grew
             for j, (box, t) in enumerate(zip(k, part.trees)):
                 subtrees[box], opened[box] = t, slice(at[j], at[j + 1])
         tree = _graft(tree, subtrees)
@@ -186,9 +187,10 @@ def _grow_tree(tests, bnn, W, lo, hi, dep, width0, budget, max_depth, stop_at) -
 
 def _trees(roots, split: dict, reason: dict, open_at: dict) -> tuple:
     """(preorder nodes per root, None for an open box; the open boxes' indices in that order;
-    leaves) of the split tree below the roots."""
-    trees, order, leaves = [], [], 0
+    leaves; the open boxes per root) of the split tree below the roots."""
+    trees, order, leaves, counts = [], [], 0, []
     for r in roots:
+        before = len(order)
         nodes, stack = [], [r]
         while stack:
             node = stack.pop()
@@ -204,7 +206,8 @@ def _trees(roots, split: dict, reason: dict, open_at: dict) -> tuple:
                 nodes.append(("l", reason[node]))
                 leaves += 1
         trees.append(nodes)
-    return trees, np.array(order, dtype=np.int64), leaves
+        counts.append(len(order) - before)
+    return trees, np.array(order, dtype=np.int64), leaves, counts
 
 
 def _grow_groups(tests, bnn, W, groups: list, width0, max_depth, stop_at=None) -> list:
@@ -278,9 +281,9 @@ def _grow_groups(tests, bnn, W, groups: list, width0, max_depth, stop_at=None) -
         olo, ohi, odep, oids = opened[k] if opened[k] is not None else (np.zeros((0, lo.shape[1])), np.zeros((0, lo.shape[1])),
                                                                           np.zeros(0, np.int64), np.zeros(0, np.int64))
         open_at = {int(i): j for j, i in enumerate(oids.tolist())}
-        trees, perm, leaves = _trees(range(roots[k], roots[k + 1]), split, reason, open_at)
+        trees, perm, leaves, counts = _trees(range(roots[k], roots[k + 1]), split, reason, open_at)
         out.append(_Grown(trees, leaves, int(total[k]), olo[perm], ohi[perm], odep[perm], too_deep[k],
-                          [p for p in levels[k] if len(p)] or [np.zeros((0, len(width0)))]))
+                          [p for p in levels[k] if len(p)] or [np.zeros((0, len(width0)))], counts))
     return out
 
 
