@@ -107,14 +107,16 @@ def test_highs_options_stop_an_lp_at_the_deadline_and_at_the_cap():
 
 
 def test_a_stopped_lp_is_no_barrier_for_the_network_route(monkeypatch):
-    """NetworkBarrierLP.solve passes highs_options to HiGHS and reads a solve stopped at its
-    time limit as no B (here a limit of 0 s, so the stop does not depend on the clock)."""
+    """NetworkBarrierLP.solve passes highs_options to HiGHS (through routes/lp_rows.py) and
+    reads a solve stopped at its time limit as no B (here a limit of 0 s, so the stop does not
+    depend on the clock)."""
+    from certsym.routes import lp_rows
     from certsym.routes import network_route as NR
     system, bnn = G.load(BENCH / "unstable_lds.toml")
     lp = NR.NetworkBarrierLP(system, bnn, 2, NR.Samples(system, np.random.default_rng(0), 500))
     B, t = lp.solve(0.0, -1.0)
     assert B is not None and t > 0                    # the same LP, not stopped, has a B
-    monkeypatch.setattr(NR, "highs_options", lambda cap=None: {"time_limit": 0.0})
+    monkeypatch.setattr(lp_rows, "highs_options", lambda cap=None: {"time_limit": 0.0})
     assert lp.solve(0.0, -1.0) == (None, -np.inf)
 
 

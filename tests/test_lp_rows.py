@@ -65,3 +65,15 @@ def test_small_lps_are_solved_whole(monkeypatch):
     monkeypatch.setattr(lp_rows, "linprog", lambda *a, **k: calls.append(len(k["A_ub"])) or real(*a, **k))
     res = linprog_rows(c, A_ub, b_ub, A_eq=A_eq, b_eq=b_eq, bounds=[(-10, 10)] * 4 + [(None, 100.0)])
     assert res.status == 0 and calls == [500]
+
+
+def test_a_subset_stopped_at_its_time_limit_ends_the_solve(monkeypatch):
+    """A subset's solve stopped by HiGHS's time limit (here 0 s, so the stop does not depend on
+    the clock) is the answer, status 1, which the routes read as no B: not a solve of every row."""
+    c, A_ub, b_ub, A_eq, b_eq = margin_lp(20_000, 6, 6)
+    calls = []
+    real = lp_rows.linprog
+    monkeypatch.setattr(lp_rows, "linprog", lambda *a, **k: calls.append(len(k["A_ub"])) or real(*a, **k))
+    monkeypatch.setattr(lp_rows, "highs_options", lambda cap=None: {"time_limit": 0.0})
+    res = linprog_rows(c, A_ub, b_ub, A_eq=A_eq, b_eq=b_eq, bounds=[(-10, 10)] * 6 + [(None, 100.0)])
+    assert res.status == 1 and calls == [lp_rows.FIRST_ROWS]
