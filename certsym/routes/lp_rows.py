@@ -28,7 +28,8 @@ def linprog_rows(c, A_ub, b_ub, A_eq=None, b_eq=None, bounds=None, keep=(), cap:
     """scipy's linprog(c, A_ub, b_ub, A_eq, b_eq, bounds, method="highs") by row generation.
     keep: indices of rows always in the subset. cap: seconds for the whole solve (HiGHS stops
     at the run's deadline too, deadline.highs_options). The result is linprog's, of the last
-    subset; its x satisfies every row within VIOLATION when its status is 0."""
+    subset (its x, with status 0, satisfies every row within VIOLATION) or of the whole LP
+    (small, stalled, or past MAX_ROUNDS: HiGHS's own tolerance)."""
     A_ub, b_ub = np.asarray(A_ub, float), np.asarray(b_ub, float)
     n = len(A_ub)
     start = time.time()
