@@ -1,5 +1,7 @@
 """Row generation for the routes' LPs (routes/lp_rows.py) against HiGHS on the whole LP."""
 
+import time
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
@@ -77,3 +79,21 @@ def test_a_subset_stopped_at_its_time_limit_ends_the_solve(monkeypatch):
     monkeypatch.setattr(lp_rows, "highs_options", lambda cap=None: {"time_limit": 0.0})
     res = linprog_rows(c, A_ub, b_ub, A_eq=A_eq, b_eq=b_eq, bounds=[(-10, 10)] * 6 + [(None, 100.0)])
     assert res.status == 1 and calls == [lp_rows.FIRST_ROWS]
+
+
+@pytest.mark.parametrize("how", ["cap", "deadline"])
+def test_row_generation_stops_at_its_cap_and_at_the_runs_deadline(monkeypatch, how):
+    """HiGHS gives each solve at least 1 s, so quick subsets could go on past the cap or the
+    run's deadline; the loop checks them itself (here already passed: no solve, status 1)."""
+    from certsym import deadline
+    c, A_ub, b_ub, A_eq, b_eq = margin_lp(20_000, 6, 7)
+    calls = []
+    real = lp_rows.linprog
+    monkeypatch.setattr(lp_rows, "linprog", lambda *a, **k: calls.append(len(k["A_ub"])) or real(*a, **k))
+    bounds = [(-10, 10)] * 6 + [(None, 100.0)]
+    if how == "cap":
+        res = linprog_rows(c, A_ub, b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, cap=0.0)
+    else:
+        with deadline.hard(time.time() - 1.0):
+            res = linprog_rows(c, A_ub, b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds)
+    assert res.status == 1 and res.x is None and calls == []

@@ -12,8 +12,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.optimize import linprog
+from scipy.optimize import OptimizeResult, linprog
 
+from certsym import deadline
 from certsym.deadline import highs_options
 
 FIRST_ROWS = 2000     # rows of the first subset (a fixed random choice: the same LP, the same rows)
@@ -33,8 +34,15 @@ def linprog_rows(c, A_ub, b_ub, A_eq=None, b_eq=None, bounds=None, keep=(), cap:
     A_ub, b_ub = np.asarray(A_ub, float), np.asarray(b_ub, float)
     n = len(A_ub)
     start = time.time()
+    ends = [e for e in (deadline.current(), None if cap is None else start + cap) if e is not None]
+    stop = min(ends) if ends else None
 
     def solve(rows):
+        # each HiGHS solve gets at least 1 s (highs_options), so the loop itself stops at the cap
+        # and the run's deadline: quick subsets would otherwise go on past them
+        if stop is not None and time.time() >= stop:
+            return OptimizeResult(status=1, x=None, fun=None, success=False,
+                                  message="row generation stopped at its time limit")
         left = None if cap is None else max(cap - (time.time() - start), 1.0)
         return linprog(c, A_ub=A_ub if rows is None else A_ub[rows], b_ub=b_ub if rows is None else b_ub[rows],
                        A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs", options=highs_options(left))
