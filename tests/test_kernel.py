@@ -68,6 +68,29 @@ def test_idot_and_fixeddot_enclose_and_are_tighter():
     assert frac(idot((libmp.fzero,) * 2, [((libmp.fone,) * 2, (libmp.from_int(-3),) * 2)])[0]) == Fraction(-3)
 
 
+
+def test_fixeddot_matrices_give_idots_values():
+    """One FixedDot (a sparse matrix with entries of every sign, some containing 0, and points)
+    called on many boxes of every sign pattern: each column equals idot(b_j, its pairs)."""
+    rng = random.Random(5)
+    def finite():
+        r = rng.random()
+        if r < 0.1:
+            return (libmp.fzero, libmp.fzero)
+        a, c = (libmp.from_rational(rng.randint(-10**20, 10**20), rng.randint(1, 10**19), 53, libmp.round_nearest)
+                for _ in range(2))
+        return (a, a) if r < 0.2 else (a, c) if libmp.mpf_le(a, c) else (c, a)
+    n, m = 6, 5
+    cols = [[(i, finite()) for i in range(n) if rng.random() < 0.7] for _ in range(m)]
+    b = [finite() for _ in range(m)]
+    F = FixedDot(cols, b)
+    assert F.fixed is not None and any(libmp.mpf_sign(w[0]) < 0 < libmp.mpf_sign(w[1]) for col in cols for _, w in col)
+    pick = [[rng.choice([(libmp.from_int(-2), libmp.from_int(-1)), (libmp.from_int(1), libmp.from_int(3)),
+                         (libmp.from_int(-1), libmp.from_int(2))]) for _ in range(n)] for _ in range(40)]
+    for k in range(1500):
+        X = [finite() for _ in range(n)] if k % 2 else [x for x in pick[k % 40]]
+        assert F(X) == [idot(bj, [(X[i], w) for i, w in col]) for bj, col in zip(b, cols)]
+
 def test_relu_is_max_with_zero_at_both_ends():
     from certsym.checker.arithmetic import relu
     rng = random.Random(3)

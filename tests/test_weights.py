@@ -365,6 +365,34 @@ def test_network_jacobian_encloses_finite_differences(name):
                 assert a_ - 1e-6 <= d <= c_ + 1e-6
 
 
+
+@pytest.mark.parametrize("name", ["pendulum_all", "chesi_4d"])
+def test_activation_patterns_give_the_full_networks_values(name):
+    """The checker's per-pattern network (the Jacobian once per activation pattern, the units
+    inactive on the leaf left out) gives iv_forward and iv_jacobian's values bit for bit, on
+    the leaf and at its midpoint, with a fixed layer (pendulum_all) and without one, on leaves
+    small enough for inactive units and large enough for straddling ones."""
+    s = load_system(BENCH / f"{name}.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    N = network.parse_network(network_json(bnn), s.n)
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    Wiv = network.iv_network(N, [m - s_ for m, s_ in zip(mu, sd)], [m + s_ for m, s_ in zip(mu, sd)])
+    patterns = network.Patterns(N, Wiv)
+    rng = np.random.default_rng(3)
+    box = np.array([[float(a), float(b)] for a, b in s.domain.bounding_box()])
+    kinds = set()
+    for width in (0.01, 0.1, 1.0) * 40:
+        lo = rng.uniform(box[:, 0], box[:, 1] - width)
+        X = [arithmetic.span_interval(Fraction(a), Fraction(a + width)) for a in lo]
+        pre = network.iv_preactivations(N, Wiv, X)
+        pattern = patterns.of(len(X), pre)
+        assert pattern.forward(pre[1]) == network.iv_forward(N, Wiv, X, pre)
+        assert pattern.J == network.iv_jacobian(N, Wiv, X, pre)
+        C = [(m, m) for m in map(arithmetic.midpoint, X)]
+        assert pattern.at_point(C) == network.iv_forward(N, Wiv, C)
+        kinds |= {arithmetic.drelu(z) for z in pre[1]}
+    assert len(kinds) == 3 and len(patterns.seen) < 120      # on, off and straddling units; patterns shared
+
 def _mean_value_loops(t, bnn, W, lo, hi, b, U):
     """cond_mean_value's formula as plain loops over k and i (each polynomial alone on the
     boxes): the reference of its vectorized sums."""

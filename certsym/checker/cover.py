@@ -11,7 +11,7 @@ import mpmath.libmp as libmp
 from .arithmetic import IV_PREC, ZERO, frac, iadd, isub, midpoint, rat_interval, span_interval
 from .kernel import PolySet, Powers, idot, iv_poly, mean_value_form
 from .limits import MAX_LEAVES, at_most
-from .network import Network, iv_forward, iv_jacobian, iv_network, iv_preactivations
+from .network import Network, Pattern, Patterns, iv_network, iv_preactivations
 from .problem import Problem
 from . import values as V
 from .values import Malformed, dct, integer, lst, rat
@@ -47,6 +47,16 @@ class LeafTests:
                                  for i, (ddB, _, _) in enumerate(row) if ddB})
             self.set_second = PolySet([self.second[k][i][0] for i, k in self.pairs]
                                       + [q for row in self.second for _, dF0, dF1 in row for q in (dF0, dF1)])
+            # kernel: dBb_k = sum_i d2B/dx_i dx_k F1s_i + D_i dF1_i/dx_k is the same on every leaf
+            # when the second derivatives of B it uses and those F1s are constants and no dF1 is
+            # nonzero: then computed once, here, as every leaf would (the parts at any point)
+            const = lambda q: all(not slots for _, slots in q)  # noqa: E731
+            self.dBb = None
+            if all(not dF1 and (not ddB or const(ddB) and const(self.parts[i][2]))
+                   for row in self.second for i, (ddB, _, dF1) in enumerate(row)):
+                pw0 = self.pc.compute([ZERO] * P.S.n)
+                _, _, D0, F0s0, F1s0 = self.affine(pw0)
+                self.dBb = [idot(ZERO, dBb) for _, dBb in self.gradient_terms(pw0, D0, F0s0, F1s0)]
         else:
             self.set_p = PolySet([self.p])
         # interval operations of one leaf test at most (the cover budget, limits.py): every
@@ -67,16 +77,14 @@ class LeafTests:
             F1s.append(iadd(vals[3 * i + 2], R1, IV_PREC) if R1 != ZERO else vals[3 * i + 2])
         return idot(ZERO, zip(D, F0s)), idot(ZERO, zip(D, F1s)), D, F0s, F1s
 
-    def cond_mean_value(self, X, Wiv, pw, Bb, D, F0s, F1s, U, pre):
-        """Lower end of the mean-value form of A + Bb*pi at the midpoint (docs/CERTIFICATE.md)."""
-        C = [(m, m) for m in map(midpoint, X)]
-        Ac, Bc, _, _, _ = self.affine(self.pc.compute(C))
-        J = iv_jacobian(self.N, Wiv, X, pre)
+    def gradient_terms(self, pw: list, D: list, F0s: list, F1s: list) -> list:
+        """Per coordinate k, the products whose sums are dA/dx_k and dBb/dx_k on the leaf:
+        d2B/dx_i dx_k (F0_i + R0_i) + D_i dF0_i/dx_k, and the same with F1."""
         vals = self.set_second(pw)   # kernel: d2B/dx_i dx_k = d2B/dx_k dx_i, each evaluated once
         hessian = {}
         for (i, k), h in zip(self.pairs, vals):
             hessian[(i, k)] = hessian[(k, i)] = h
-        G, first = [], iter(vals[len(self.pairs):])
+        out, first = [], iter(vals[len(self.pairs):])
         for k, row in enumerate(self.second):
             dA, dBb = [], []     # kernel: a product with an empty polynomial (exactly 0) is left out
             for i, (ddB, dF0, dF1) in enumerate(row):
@@ -88,8 +96,18 @@ class LeafTests:
                     dA.append((D[i], vF0))
                 if dF1:
                     dBb.append((D[i], vF1))
-            G.append(idot(ZERO, dA + [(idot(ZERO, dBb), U), (Bb, J[k])]))
-        return mean_value_form(idot(Ac, [(Bc, iv_forward(self.N, Wiv, C))]), G, X, C)[0]
+            out.append((dA, dBb))
+        return out
+
+    def cond_mean_value(self, X, pw, Bb, D, F0s, F1s, U, pattern: Pattern):
+        """Lower end of the mean-value form of A + Bb*pi at the midpoint (docs/CERTIFICATE.md)."""
+        C = [(m, m) for m in map(midpoint, X)]
+        Ac, Bc, _, _, _ = self.affine(self.pc.compute(C))
+        G = []
+        for k, (dA, dBb) in enumerate(self.gradient_terms(pw, D, F0s, F1s)):
+            dBb_k = self.dBb[k] if self.dBb is not None else idot(ZERO, dBb)
+            G.append(idot(ZERO, dA + [(dBb_k, U), (Bb, pattern.J[k])]))
+        return mean_value_form(idot(Ac, [(Bc, pattern.at_point(C))]), G, X, C)[0]
 
     def B_range(self, X: list, natural: tuple | None = None) -> tuple:
         """B(X): the natural extension (given, or computed) intersected with the mean-value form
@@ -99,7 +117,9 @@ class LeafTests:
         mv = mean_value_form(self.set_B(self.pB.compute(C))[0], self.set_dB(self.pD.compute(X)), X, C)
         return (lo if libmp.mpf_ge(lo, mv[0]) else mv[0]), (hi if libmp.mpf_le(hi, mv[1]) else mv[1])
 
-    def check(self, reason: str, X: list, Wiv) -> str | None:
+    def check(self, reason: str, X: list, Wiv, patterns: Patterns | None = None) -> str | None:
+        """None if the leaf X discharges by its reason over the weight box Wiv, else why;
+        patterns: the activation patterns seen on that weight box (kernel: shared by a chunk)."""
         if reason in ("B>0", "B<0"):
             lo, hi = natural = self.set_B(self.pB.compute(X))[0]
             # kernel: the cheapest discharge first; the intersection only raises lo and lowers hi
@@ -114,13 +134,14 @@ class LeafTests:
             return None if libmp.mpf_sign(hi) < 0 else f"upper(g_{j}(X)) = {libmp.to_str(hi, 8)} is not < 0"
         pw = self.pc.compute(X)
         pre = iv_preactivations(self.N, Wiv, X)
-        U = iv_forward(self.N, Wiv, X, pre)
+        pattern = (patterns or Patterns(self.N, Wiv)).of(len(X), pre)
+        U = pattern.forward(pre[1])
         if reason == "cond":
             A, Bb, D, F0s, F1s = self.affine(pw)
             lo = idot(A, [(Bb, U)])[0]
             if libmp.mpf_sign(lo) > 0:
                 return None
-            mv = self.cond_mean_value(X, Wiv, pw, Bb, D, F0s, F1s, U, pre)
+            mv = self.cond_mean_value(X, pw, Bb, D, F0s, F1s, U, pattern)
             if libmp.mpf_sign(mv) > 0:
                 return None
             return f"lower(A + Bb*U) = {libmp.to_str(lo, 8)} and its mean-value form {libmp.to_str(mv, 8)} are not > 0"
@@ -196,11 +217,11 @@ def check_chunk(tests: LeafTests, chunk: tuple) -> tuple:
     """(first, leaves checked, [(k, why)]) for chunk = (first, Wiv, [(k, reason, X)]): the leaf
     tests of one chunk, at most LEAF_FAILURES failures (pure: the same answer wherever it runs)."""
     first, Wiv, items = chunk
-    failures, count = [], 0
+    failures, count, patterns = [], 0, Patterns(tests.N, Wiv)
     with no_gc():
         for k, reason, X in items:
             count += 1
-            why = tests.check(reason, X, Wiv)
+            why = tests.check(reason, X, Wiv, patterns)
             if why is not None:
                 failures.append((k, why))
                 if len(failures) == LEAF_FAILURES:

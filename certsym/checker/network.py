@@ -174,13 +174,59 @@ def iv_forward(N: Network, Wiv: dict, X: list, pre=None) -> tuple:
 def iv_jacobian(N: Network, Wiv: dict, X: list, pre=None) -> list:
     """J_k containing the Clarke generalized gradient of pi_w in x_k on X, for every w in the
     box: the chain rule through both layers with relu' in drelu (proof A)."""
-    n = len(X)
     z0, z1 = pre or iv_preactivations(N, Wiv, X)
-    if z0 is None:  # d h0_i / d x_k is 1 for i = k, else 0: T_jk = W0_kj
+    return _jacobian(N, Wiv, len(X), None if z0 is None else [drelu(z) for z in z0], [drelu(z) for z in z1])
+
+
+def _jacobian(N: Network, Wiv: dict, n: int, d0: list | None, d1: list) -> list:
+    """iv_jacobian from the relu' ranges d0 (fixed layer, None without one) and d1 (hidden)."""
+    if d0 is None:  # d h0_i / d x_k is 1 for i = k, else 0: T_jk = W0_kj
         # kernel: (r [W1_j]) W0_kj is P_kj for r = [1, 1], its hull with 0, r P_kj, for r = [0, 1]
-        return Wiv["J"]([drelu(z) for z in z1])
-    W0, W1, H = Wiv["W_0"], Wiv["W_1"], len(z1)
-    dh0 = [[imul(drelu(z), Wiv["mW"][k][q], IV_PREC) for k in range(n)] for q, z in enumerate(z0)]  # relu'(z0_q) mW_kq
-    gains = [(j, imul(drelu(z), W1[j], IV_PREC)) for j, z in enumerate(z1)]
-    return [idot(ZERO, [(g, idot(ZERO, [(dh0[q][k], W0[q * H + j]) for q in range(len(z0))]))
+        return Wiv["J"](d1)
+    W0, W1, H = Wiv["W_0"], Wiv["W_1"], len(d1)
+    dh0 = [[imul(d, Wiv["mW"][k][q], IV_PREC) for k in range(n)] for q, d in enumerate(d0)]  # relu'(z0_q) mW_kq
+    gains = [(j, imul(d, W1[j], IV_PREC)) for j, d in enumerate(d1)]
+    return [idot(ZERO, [(g, idot(ZERO, [(dh0[q][k], W0[q * H + j]) for q in range(len(d0))]))
                         for j, g in gains if g != ZERO]) for k in range(n)]   # kernel: a unit with relu' = 0 adds 0
+
+
+class Pattern:
+    """What depends on a leaf's activation pattern alone (the relu' range of every ReLU
+    pre-activation over the leaf): the Jacobian J, and the hidden layer and output restricted
+    to the hidden units that are not inactive there (relu' = [0, 0], so relu(z) = [0, 0] on
+    the leaf and, by inclusion isotonicity, at every point of it: such a unit adds exactly 0 to
+    the output's sums, so leaving it out gives the same values)."""
+
+    def __init__(self, N: Network, Wiv: dict, n: int, d0: list | None, d1: list):
+        self.J = _jacobian(N, Wiv, n, d0, d1)
+        self.units = [j for j, d in enumerate(d1) if d != ZERO]
+        H, W0 = len(d1), Wiv["W_0"]
+        self.fixed = Wiv.get("Lf")
+        self.L0 = FixedDot([[(i, W0[i * H + j]) for i in range(N.n_in)] for j in self.units],
+                           [Wiv["b_0"][j] for j in self.units])
+        self.L1 = FixedDot([[(k, Wiv["W_1"][j]) for k, j in enumerate(self.units)]], [Wiv["b_1"][0]])
+
+    def forward(self, z1: list) -> tuple:
+        """iv_forward from the leaf's hidden pre-activations z1."""
+        return self.L1([relu(z1[j]) for j in self.units])[0]
+
+    def at_point(self, C: list) -> tuple:
+        """iv_forward over the weight box at a point C of the leaf."""
+        h0 = C if self.fixed is None else [relu(z) for z in self.fixed(C)]
+        return self.L1([relu(z) for z in self.L0(h0)])[0]
+
+
+class Patterns:
+    """kernel: each leaf's Pattern computed once per pattern and weight box (a chunk's leaves
+    share few: chesi_4d's 28,209 cond leaves have 1,575 patterns over its 28 chunks)."""
+
+    def __init__(self, N: Network, Wiv: dict):
+        self.N, self.Wiv, self.seen = N, Wiv, {}
+
+    def of(self, n: int, pre: tuple) -> Pattern:
+        z0, z1 = pre
+        d0, d1 = None if z0 is None else [drelu(z) for z in z0], [drelu(z) for z in z1]
+        key = (None if d0 is None else tuple(d0), tuple(d1))
+        if key not in self.seen:
+            self.seen[key] = Pattern(self.N, self.Wiv, n, d0, d1)
+        return self.seen[key]
