@@ -486,7 +486,8 @@ def test_interval_polynomial_encloses_exact_values():
     """PolySet (polynomials evaluated together, each monomial's range once, the coefficients
     aligned once, a constant or zero polynomial computed once): every value encloses its
     polynomial's exact values on the box, and equals idot over the (monomial range,
-    coefficient) pairs of its terms."""
+    coefficient) pairs of its terms; with inits (the cond test's remainders R0, R1), idot from
+    init, which encloses the values plus the init's interval."""
     rng = random.Random(3)
     ctx = flint.fmpq_mpoly_ctx.get(("x", 2), "degrevlex")
     for trial in range(20):
@@ -516,12 +517,18 @@ def test_interval_polynomial_encloses_exact_values():
             return t
         points = list(itertools.product(*box))
         points += [tuple(a + (b - a) * Fraction(rng.randint(0, 16), 16) for a, b in box) for _ in range(10)]
-        for terms, comp, value in zip(polys, compiled, values, strict=True):
+        inits = [arithmetic.span_interval(Fraction(rng.randint(-9, 0), 7), Fraction(rng.randint(0, 9), 3))
+                 for _ in compiled]   # the remainder intervals of the cond test's parts
+        with_inits = kernel.PolySet(compiled, inits)(powers)
+        for terms, comp, value, init, v_init in zip(polys, compiled, values, inits, with_inits, strict=True):
             assert value == kernel.idot(arithmetic.ZERO, [(monomial(slots), c) for c, slots in comp])
+            assert v_init == kernel.idot(init, [(monomial(slots), c) for c, slots in comp])
             lo, hi = (arithmetic.frac(e) for e in value)
+            rlo, rhi = (arithmetic.frac(e) for e in init)
+            ilo, ihi = (arithmetic.frac(e) for e in v_init)
             for x in points:
                 v = sum(c * x[0] ** i * x[1] ** j for (i, j), c in terms.items())
-                assert lo <= v <= hi, (trial, x)
+                assert lo <= v <= hi and ilo <= v + rlo and v + rhi <= ihi, (trial, x)
     # even powers: the exact range, 0 included when the box straddles 0
     pw = kernel.Powers()
     sq = kernel.PolySet([kernel.iv_poly(ctx.from_dict({(2, 0): 1}), pw)])

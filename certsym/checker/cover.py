@@ -8,7 +8,7 @@ import re
 
 import mpmath.libmp as libmp
 
-from .arithmetic import IV_PREC, ZERO, frac, iadd, isub, midpoint, rat_interval, span_interval
+from .arithmetic import IV_PREC, ZERO, frac, isub, midpoint, rat_interval, span_interval
 from .kernel import PolySet, Powers, idot, iv_poly, mean_value_form
 from .limits import MAX_LEAVES, at_most
 from .network import Network, Pattern, Patterns, iv_network, iv_preactivations
@@ -42,7 +42,9 @@ class LeafTests:
         self.set_B, self.set_dB = PolySet([self.B]), PolySet(self.dB)
         self.set_lie = [PolySet([g]) for _, g in self.lie]
         if target == "state-wise":
-            self.set_parts = PolySet([q for part in self.parts for q in part[:3]])
+            # kernel: F0_i + R0_i and F1_i + R1_i as one exact sum each (R0_i, R1_i the inits)
+            self.set_parts = PolySet([q for part in self.parts for q in part[:3]],
+                                     [r for _, _, _, R0, R1 in self.parts for r in (ZERO, R0, R1)])
             self.pairs = sorted({(min(i, k), max(i, k)) for k, row in enumerate(self.second)
                                  for i, (ddB, _, _) in enumerate(row) if ddB})
             self.set_second = PolySet([self.second[k][i][0] for i, k in self.pairs]
@@ -69,12 +71,10 @@ class LeafTests:
         self.ops = 2 * sum(sum(len(s) + 1 for _, s in q) for q in polys) + 3 * units * (P.S.n + 1)
 
     def affine(self, pw: list) -> tuple:
-        """A = sum_i D_i (F0_i + R0_i), Bb = sum_i D_i (F1_i + R1_i), and the parts."""
-        D, F0s, F1s, vals = [], [], [], self.set_parts(pw)
-        for i, (_, _, _, R0, R1) in enumerate(self.parts):
-            D.append(vals[3 * i])
-            F0s.append(iadd(vals[3 * i + 1], R0, IV_PREC) if R0 != ZERO else vals[3 * i + 1])  # kernel: + [0, 0]
-            F1s.append(iadd(vals[3 * i + 2], R1, IV_PREC) if R1 != ZERO else vals[3 * i + 2])
+        """A = sum_i D_i (F0_i + R0_i), Bb = sum_i D_i (F1_i + R1_i), and the parts D_i,
+        F0_i + R0_i, F1_i + R1_i."""
+        vals = self.set_parts(pw)
+        D, F0s, F1s = vals[0::3], vals[1::3], vals[2::3]
         return idot(ZERO, zip(D, F0s)), idot(ZERO, zip(D, F1s)), D, F0s, F1s
 
     def gradient_terms(self, pw: list, D: list, F0s: list, F1s: list) -> list:

@@ -181,13 +181,15 @@ class PolySet:
     distinct monomial's range once (the imul product of its power ranges; a single power as it
     is, the constant monomial [1, 1]), then every polynomial as the FixedDot of its coefficients
     with those ranges, idot(0, [(monomial, coefficient)]) over its terms. So each value contains
-    the polynomial's exact range over the box."""
+    the polynomial's exact range over the box. With inits (an interval per polynomial), the
+    value of polynomial j is idot(inits[j], its terms): it contains inits[j] + the range."""
 
-    def __init__(self, polys: list):
-        # kernel: a constant (or zero) polynomial's value is computed once, here: idot(0,
+    def __init__(self, polys: list, inits: list | None = None):
+        # kernel: a constant (or zero) polynomial's value is computed once, here: idot(init,
         # [([1, 1], c)]) over its terms is what the FixedDot gives it on every leaf
         self.count = len(polys)
-        self.const = {j: idot(ZERO, [(ONE, c) for c, _ in terms]) for j, terms in enumerate(polys)
+        inits = inits or [ZERO] * len(polys)
+        self.const = {j: idot(inits[j], [(ONE, c) for c, _ in terms]) for j, terms in enumerate(polys)
                       if all(not slots for _, slots in terms)}
         self.live = [j for j in range(len(polys)) if j not in self.const]
         self.monomials, where, cols = [], {}, []
@@ -199,7 +201,7 @@ class PolySet:
                     self.monomials.append(slots)
                 col.append((where[slots], c))
             cols.append(col)
-        self.dot = FixedDot(cols) if cols else None
+        self.dot = FixedDot(cols, [inits[j] for j in self.live]) if cols else None
 
     def ranges(self, pw: list) -> list:
         out = []
