@@ -366,12 +366,14 @@ def test_network_jacobian_encloses_finite_differences(name):
 
 
 
-@pytest.mark.parametrize("name", ["pendulum_all", "chesi_4d"])
-def test_activation_patterns_give_the_full_networks_values(name):
+@pytest.mark.parametrize("name,kept", [("pendulum_all", 10**6), ("chesi_4d", 10**6), ("chesi_4d", 0)])
+def test_activation_patterns_give_the_full_networks_values(name, kept, monkeypatch):
     """The checker's per-pattern network (the Jacobian once per activation pattern, the units
     inactive on the leaf left out) gives iv_forward and iv_jacobian's values bit for bit, on
     the leaf and at its midpoint, with a fixed layer (pendulum_all) and without one, on leaves
-    small enough for inactive units and large enough for straddling ones."""
+    small enough for inactive units and large enough for straddling ones; with no room to
+    keep patterns (kept = 0 entries), each leaf's is made for it alone, with the same values."""
+    monkeypatch.setattr(network, "MAX_PATTERN_ENTRIES", kept)
     s = load_system(BENCH / f"{name}.toml")
     bnn = BNN.load(s.weights_path, s.n)
     N = network.parse_network(network_json(bnn), s.n)
@@ -391,7 +393,8 @@ def test_activation_patterns_give_the_full_networks_values(name):
         C = [(m, m) for m in map(arithmetic.midpoint, X)]
         assert pattern.at_point(C) == network.iv_forward(N, Wiv, C)
         kinds |= {arithmetic.drelu(z) for z in pre[1]}
-    assert len(kinds) == 3 and len(patterns.seen) < 120      # on, off and straddling units; patterns shared
+    assert len(kinds) == 3                                   # on, off and straddling units
+    assert 0 < len(patterns.seen) < 120 if kept else not patterns.seen   # shared, or none kept
 
 def _mean_value_loops(t, bnn, W, lo, hi, b, U):
     """cond_mean_value's formula as plain loops over k and i (each polynomial alone on the

@@ -18,6 +18,7 @@ MAX_TOML_BYTES = 1 * MiB       # a system file
 MAX_NPZ_BYTES = 64 * MiB       # a weights file, and the sum of its members' uncompressed sizes
 MAX_STATES = 16                # states of a system
 MAX_UNITS = 1024               # units of a network layer (the benchmarks have 16)
+MAX_PATTERN_ENTRIES = 1_000_000  # network entries a chunk's activation-pattern cache keeps (network.Patterns)
 MAX_BOXES = 1000               # weight boxes of a certificate
 MAX_STEPS = 100_000            # steps of a refutation (committed: 482 at most)
 MAX_LEAVES = 500_000           # cover leaves of a certificate, all boxes together (committed: 46757)

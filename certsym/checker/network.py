@@ -13,7 +13,7 @@ import flint
 from .arithmetic import (IV_PREC, MASS_PREC, ZERO, arb_exact, arb_precision, arb_q, drelu, imul, rat_interval,
                          relu, span_interval)
 from .kernel import FixedDot, idot
-from .limits import MAX_BOXES, MAX_UNITS, at_most
+from .limits import MAX_BOXES, MAX_PATTERN_ENTRIES, MAX_UNITS, at_most
 from .values import Malformed, dct, lst, rat
 
 PARAMS = ("W_0", "b_0", "W_1", "b_1")
@@ -218,15 +218,21 @@ class Pattern:
 
 class Patterns:
     """kernel: each leaf's Pattern computed once per pattern and weight box (a chunk's leaves
-    share few: chesi_4d's 28,209 cond leaves have 1,575 patterns over its 28 chunks)."""
+    share few: chesi_4d's 28,209 cond leaves have 1,575 patterns over its 28 chunks). At most
+    MAX_PATTERN_ENTRIES network entries are kept (a Pattern's size: its units times the inputs
+    and output); past them, each leaf's Pattern is made for it alone (the same values)."""
 
     def __init__(self, N: Network, Wiv: dict):
-        self.N, self.Wiv, self.seen = N, Wiv, {}
+        self.N, self.Wiv, self.seen, self.entries = N, Wiv, {}, 0
 
     def of(self, n: int, pre: tuple) -> Pattern:
         z0, z1 = pre
         d0, d1 = None if z0 is None else [drelu(z) for z in z0], [drelu(z) for z in z1]
         key = (None if d0 is None else tuple(d0), tuple(d1))
-        if key not in self.seen:
-            self.seen[key] = Pattern(self.N, self.Wiv, n, d0, d1)
-        return self.seen[key]
+        got = self.seen.get(key)
+        if got is None:
+            got = Pattern(self.N, self.Wiv, n, d0, d1)
+            size = len(got.units) * (self.N.n_in + 2) + n
+            if self.entries + size <= MAX_PATTERN_ENTRIES:
+                self.seen[key], self.entries = got, self.entries + size
+        return got
