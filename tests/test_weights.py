@@ -396,6 +396,38 @@ def test_activation_patterns_give_the_full_networks_values(name, kept, monkeypat
     assert len(kinds) == 3                                   # on, off and straddling units
     assert 0 < len(patterns.seen) < 120 if kept else not patterns.seen   # shared, or none kept
 
+
+def test_a_leaf_independent_dBb_is_computed_once_with_every_leafs_value():
+    """chesi_4d (quadratic B, constant F1): the checker computes dBb_k of the cond mean-value
+    form once; on the certificate's cond leaves it equals the per-leaf sum, and the mean-value
+    form is the same value without it."""
+    import json
+    from certsym.checker import problem
+    from certsym.checker.kernel import idot
+    cert = json.loads((BENCH.parents[1] / "certificates" / "chesi_4d.json").read_text())
+    w = cert["weights"]
+    prob, N = problem.build(cert), network.parse_network(w["network"], 4)
+    tests = checker_cover.LeafTests(prob, N, w["target"])
+    assert tests.dBb is not None
+    box = w["boxes"][0]
+    Wiv = network.iv_network(N, [Fraction(v) for v in box["lo"]], [Fraction(v) for v in box["hi"]])
+    leaves = checker_cover.parse_cover(box["cover"], prob.bbox, 4, len(prob.lie[0]), w["target"], "cover")
+    cond = [[(c[2], c[3]) for c in X] for X, reason in leaves if reason == "cond"][::500]
+    patterns, once = network.Patterns(N, Wiv), tests.dBb
+    for X in cond:
+        pw = tests.pc.compute(X)
+        pre = network.iv_preactivations(N, Wiv, X)
+        pattern = patterns.of(4, pre)
+        U = pattern.forward(pre[1])
+        A, Bb, D, F0s, F1s = tests.affine(pw)
+        assert [idot(arithmetic.ZERO, dBb) for _, dBb in tests.gradient_terms(pw, D, F0s, F1s)] == once
+        mv = tests.cond_mean_value(X, pw, Bb, D, F0s, F1s, U, pattern)
+        tests.dBb = None
+        assert tests.cond_mean_value(X, pw, Bb, D, F0s, F1s, U, pattern) == mv
+        tests.dBb = once
+    assert len(cond) > 40
+
+
 def _mean_value_loops(t, bnn, W, lo, hi, b, U):
     """cond_mean_value's formula as plain loops over k and i (each polynomial alone on the
     boxes): the reference of its vectorized sums."""
