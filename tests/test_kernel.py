@@ -7,10 +7,12 @@ import random
 from fractions import Fraction
 
 import mpmath.libmp as libmp
+import pytest
 from mpmath.libmp import libmpi
 
 from certsym.checker.arithmetic import frac, iadd, imul
-from certsym.checker.kernel import FixedDot, idot
+from certsym.checker import kernel
+from certsym.checker.kernel import FixedDot, _ints, idot
 
 SPECIAL = (libmp.finf, libmp.fninf)
 
@@ -69,27 +71,49 @@ def test_idot_and_fixeddot_enclose_and_are_tighter():
 
 
 
-def test_fixeddot_matrices_give_idots_values():
+@pytest.mark.parametrize("n, m, density, narrow", [(6, 5, 0.7, False), (6, 12, 0.9, False), (3, 16, 1.0, False),
+                                                   (4, 16, 1.0, True)])
+def test_fixeddot_matrices_give_idots_values(n, m, density, narrow, monkeypatch):
     """One FixedDot (a sparse matrix with entries of every sign, some containing 0, and points)
-    called on many boxes of every sign pattern: each column equals idot(b_j, its pairs)."""
-    rng = random.Random(5)
+    called on many boxes of every sign pattern: each column equals idot(b_j, its pairs). With
+    8 columns or more (a dense layer) the columns are packed into one integer per end: the
+    packed path is taken for most boxes (at digit widths up to hundreds of bits), and gives
+    the column loop's values; with no room for packed columns (PACK_BITS 0), the loop."""
+    rng = random.Random(5 + m)
     def finite():
         r = rng.random()
         if r < 0.1:
             return (libmp.fzero, libmp.fzero)
-        a, c = (libmp.from_rational(rng.randint(-10**20, 10**20), rng.randint(1, 10**19), 53, libmp.round_nearest)
-                for _ in range(2))
+        if narrow:   # 30-bit dyadic numbers near 1: narrow digits (64 bits) with small boxes
+            a, c = (libmp.from_man_exp(rng.randint(-2**30, 2**30), -29) for _ in range(2))
+        else:
+            a, c = (libmp.from_rational(rng.randint(-10**20, 10**20), rng.randint(1, 10**19), 53, libmp.round_nearest)
+                    for _ in range(2))
         return (a, a) if r < 0.2 else (a, c) if libmp.mpf_le(a, c) else (c, a)
-    n, m = 6, 5
-    cols = [[(i, finite()) for i in range(n) if rng.random() < 0.7] for _ in range(m)]
+    cols = [[(i, finite()) for i in range(n) if rng.random() < density] for _ in range(m)]
     b = [finite() for _ in range(m)]
     F = FixedDot(cols, b)
     assert F.fixed is not None and any(libmp.mpf_sign(w[0]) < 0 < libmp.mpf_sign(w[1]) for col in cols for _, w in col)
+    assert (F.rows is not None) == (m >= 8)
     pick = [[rng.choice([(libmp.from_int(-2), libmp.from_int(-1)), (libmp.from_int(1), libmp.from_int(3)),
                          (libmp.from_int(-1), libmp.from_int(2))]) for _ in range(n)] for _ in range(40)]
+    packed, widths = 0, set()
     for k in range(1500):
         X = [finite() for _ in range(n)] if k % 2 else [x for x in pick[k % 40]]
-        assert F(X) == [idot(bj, [(X[i], w) for i, w in col]) for bj, col in zip(b, cols)]
+        want = [idot(bj, [(X[i], w) for i, w in col]) for bj, col in zip(b, cols)]
+        assert F(X) == want
+        if F.rows is not None:
+            v, Ex = _ints([e for x in X for e in x], 0)
+            packed += F._packed(v, Ex) == want
+            widths |= set(F.packs)
+    if m >= 8:
+        assert packed > 1400 and (min(widths) == 64 if narrow else len(widths) >= 2 and max(widths) >= 192)
+        monkeypatch.setattr(kernel, "PACK_BITS", 0)
+        for k in range(100):
+            X = [finite() for _ in range(n)]
+            v, Ex = _ints([e for x in X for e in x], 0)
+            assert F._packed(v, Ex) is None
+            assert F(X) == [idot(bj, [(X[i], w) for i, w in col]) for bj, col in zip(b, cols)]
 
 def test_relu_is_max_with_zero_at_both_ends():
     from certsym.checker.arithmetic import relu

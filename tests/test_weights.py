@@ -428,6 +428,35 @@ def test_a_leaf_independent_dBb_is_computed_once_with_every_leafs_value():
     assert len(cond) > 40
 
 
+def test_b_leaves_give_the_same_answer_whichever_form_is_tried_first():
+    """A B>0 / B<0 leaf discharges when the natural extension or the mean-value form decides
+    its sign (their intersection's end): the checker tries first the form that decided the
+    chunk's last B leaf. On chesi_4d's B leaves, and on the same leaves with the sign claimed
+    wrongly (every one fails), both orders give the same answer and the same reason."""
+    import json
+    from certsym.checker import problem
+    cert = json.loads((BENCH.parents[1] / "certificates" / "chesi_4d.json").read_text())
+    w = cert["weights"]
+    prob, N = problem.build(cert), network.parse_network(w["network"], 4)
+    tests = checker_cover.LeafTests(prob, N, w["target"])
+    box = w["boxes"][0]
+    Wiv = network.iv_network(N, [Fraction(v) for v in box["lo"]], [Fraction(v) for v in box["hi"]])
+    leaves = checker_cover.parse_cover(box["cover"], prob.bbox, 4, len(prob.lie[0]), w["target"], "cover")
+    B = [([(c[2], c[3]) for c in X], reason) for X, reason in leaves if reason in ("B>0", "B<0")][::40]
+    flipped = {"B>0": "B<0", "B<0": "B>0"}
+    answers = {}
+    for first in (False, True):
+        state = checker_cover.ChunkState(N, Wiv)
+        got = []
+        for X, reason in B:
+            for r in (reason, flipped[reason]):
+                state.mean_value_first = first
+                got.append(tests.check(r, X, Wiv, state))
+        answers[first] = got
+    assert answers[False] == answers[True]
+    assert answers[False][0::2] == [None] * len(B) and all(answers[False][1::2]) and len(B) > 300
+
+
 def _mean_value_loops(t, bnn, W, lo, hi, b, U):
     """cond_mean_value's formula as plain loops over k and i (each polynomial alone on the
     boxes): the reference of its vectorized sums."""

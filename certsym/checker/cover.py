@@ -109,32 +109,50 @@ class LeafTests:
             G.append(idot(ZERO, dA + [(dBb_k, U), (Bb, pattern.J[k])]))
         return mean_value_form(idot(Ac, [(Bc, pattern.at_point(C))]), G, X, C)[0]
 
-    def B_range(self, X: list, natural: tuple | None = None) -> tuple:
-        """B(X): the natural extension (given, or computed) intersected with the mean-value form
-        at the midpoint."""
-        lo, hi = natural or self.set_B(self.pB.compute(X))[0]
+    def B_natural(self, X: list) -> tuple:
+        """The natural extension of B over X."""
+        return self.set_B(self.pB.compute(X))[0]
+
+    def B_mean_value(self, X: list) -> tuple:
+        """The mean-value form of B over X at its midpoint."""
         C = [(m, m) for m in map(midpoint, X)]
-        mv = mean_value_form(self.set_B(self.pB.compute(C))[0], self.set_dB(self.pD.compute(X)), X, C)
+        return mean_value_form(self.set_B(self.pB.compute(C))[0], self.set_dB(self.pD.compute(X)), X, C)
+
+    def B_range(self, X: list, forms: tuple | None = None) -> tuple:
+        """B(X): the natural extension intersected with the mean-value form at the midpoint
+        (forms: the two, computed already)."""
+        (lo, hi), mv = forms or (self.B_natural(X), self.B_mean_value(X))
         return (lo if libmp.mpf_ge(lo, mv[0]) else mv[0]), (hi if libmp.mpf_le(hi, mv[1]) else mv[1])
 
-    def check(self, reason: str, X: list, Wiv, patterns: Patterns | None = None) -> str | None:
+    def check(self, reason: str, X: list, Wiv, chunk: "ChunkState | None" = None) -> str | None:
         """None if the leaf X discharges by its reason over the weight box Wiv, else why;
-        patterns: the activation patterns seen on that weight box (kernel: shared by a chunk)."""
+        chunk: what the leaf tests of a chunk on that weight box share (kernel)."""
+        chunk = chunk or ChunkState(self.N, Wiv)
         if reason in ("B>0", "B<0"):
-            lo, hi = natural = self.set_B(self.pB.compute(X))[0]
-            # kernel: the cheapest discharge first; the intersection only raises lo and lowers hi
-            if not (libmp.mpf_sign(lo) > 0 if reason == "B>0" else libmp.mpf_sign(hi) < 0):
-                lo, hi = self.B_range(X, natural)
+            # kernel: lower(B(X)) > 0 holds iff it holds for one of the two forms (the intersection
+            # takes the larger lower end): the form that discharged the chunk's last B leaf first
+            holds = (lambda v: libmp.mpf_sign(v[0]) > 0) if reason == "B>0" else (lambda v: libmp.mpf_sign(v[1]) < 0)
+            forms = [self.B_natural, self.B_mean_value]
+            if chunk.mean_value_first:
+                forms.reverse()
+            first = forms[0](X)
+            if holds(first):
+                return None
+            second = forms[1](X)
+            if holds(second):
+                chunk.mean_value_first = not chunk.mean_value_first
+                return None
+            lo, hi = self.B_range(X, (first, second) if forms[0] == self.B_natural else (second, first))
             if reason == "B>0":
-                return None if libmp.mpf_sign(lo) > 0 else f"lower(B(X)) = {libmp.to_str(lo, 8)} is not > 0"
-            return None if libmp.mpf_sign(hi) < 0 else f"upper(B(X)) = {libmp.to_str(hi, 8)} is not < 0"
+                return f"lower(B(X)) = {libmp.to_str(lo, 8)} is not > 0"
+            return f"upper(B(X)) = {libmp.to_str(hi, 8)} is not < 0"
         if reason.startswith("out:"):
             j = int(reason[4:])
             hi = self.set_lie[j](self.lie[j][0].compute(X))[0][1]
             return None if libmp.mpf_sign(hi) < 0 else f"upper(g_{j}(X)) = {libmp.to_str(hi, 8)} is not < 0"
         pw = self.pc.compute(X)
         pre = iv_preactivations(self.N, Wiv, X)
-        pattern = (patterns or Patterns(self.N, Wiv)).of(len(X), pre)
+        pattern = chunk.patterns.of(len(X), pre)
         U = pattern.forward(pre[1])
         if reason == "cond":
             A, Bb, D, F0s, F1s = self.affine(pw)
@@ -149,6 +167,14 @@ class LeafTests:
         if -self.gamma <= frac(lo) and frac(hi) <= self.gamma:
             return None
         return f"U - p(X) in [{libmp.to_str(lo, 8)}, {libmp.to_str(hi, 8)}] is not inside [-gamma, gamma]"
+
+
+class ChunkState:
+    """kernel: what the leaf tests of one chunk (one weight box) share: the activation patterns
+    seen (network.Patterns), and which of B's two forms discharged its last B leaf."""
+
+    def __init__(self, N: Network, Wiv: dict):
+        self.patterns, self.mean_value_first = Patterns(N, Wiv), False
 
 
 def parse_cover(v, bbox, n: int, n_lie: int, target: str, what: str) -> list:
@@ -217,11 +243,11 @@ def check_chunk(tests: LeafTests, chunk: tuple) -> tuple:
     """(first, leaves checked, [(k, why)]) for chunk = (first, Wiv, [(k, reason, X)]): the leaf
     tests of one chunk, at most LEAF_FAILURES failures (pure: the same answer wherever it runs)."""
     first, Wiv, items = chunk
-    failures, count, patterns = [], 0, Patterns(tests.N, Wiv)
+    failures, count, state = [], 0, ChunkState(tests.N, Wiv)
     with no_gc():
         for k, reason, X in items:
             count += 1
-            why = tests.check(reason, X, Wiv, patterns)
+            why = tests.check(reason, X, Wiv, state)
             if why is not None:
                 failures.append((k, why))
                 if len(failures) == LEAF_FAILURES:

@@ -5,6 +5,7 @@ form, and polynomials compiled once and evaluated together (PolySet: each power 
 leaf needs computed once per leaf and shared by all terms). Every value contains the exact
 range; idot and FixedDot lie inside the term-by-term imul/iadd result."""
 
+import struct
 from fractions import Fraction
 
 import mpmath.libmp as libmp
@@ -15,6 +16,10 @@ from .arithmetic import CEIL, FLOOR, IV_PREC, ONE, ZERO, iadd, imul, ipow, isqua
 # as FixedDot; cover.py: Hessian, empty products, order, the cheapest discharge first).
 
 MAX_SHIFT = 2048  # idot: alignments beyond this many bits take the rounded path instead
+# FixedDot packs its columns (_packed) when it has PACK_MIN_COLUMNS columns or more and
+# PACK_MIN_ENTRIES entries per row on average (a dense layer: fewer make the loop faster); it keeps
+# the packed columns of PACK_WIDTHS digit widths k at once, each at most PACK_BITS bits in all
+PACK_MIN_COLUMNS, PACK_MIN_ENTRIES, PACK_WIDTHS, PACK_BITS = 8, 3, 2, 1 << 18
 
 
 def _rounded_dot(init: tuple, pairs: list) -> tuple:
@@ -92,6 +97,16 @@ def _ints(ends: list, floor_exp: int | None = None):
     return [((-m if s else m) << (e - E) if m else 0) for s, m, e, _ in ends], E
 
 
+def _digits(V: int, m: int, k: int) -> list:
+    """The m signed digits d_j of V = sum_j (d_j + 2^(k-1)) 2^(k j), 0 <= d_j + 2^(k-1) < 2^k,
+    k a multiple of 64: V's bytes read as unsigned 64-bit little-endian words, k/64 per digit."""
+    t, half = k // 64, 1 << (k - 1)
+    words = struct.unpack(f"<{m * t}Q", V.to_bytes(m * k // 8, "little"))
+    if t == 1:
+        return [w - half for w in words]
+    return [sum(words[j * t + s] << (64 * s) for s in range(t)) - half for j in range(m)]
+
+
 class FixedDot:
     """z_j = b_j + sum of X_i w over the entries (i, w) of column j, for fixed interval columns
     (a sparse matrix: column j lists its rows i and entries w) and bias b: the entries and b as
@@ -104,12 +119,22 @@ class FixedDot:
     def __init__(self, cols: list, b: list | None = None):
         self.cols, self.b = cols, b if b is not None else [ZERO] * len(cols)
         got = _ints([e for col in cols for _, w in col for e in w] + [e for x in self.b for e in x])
-        self.fixed = None
+        self.fixed, self.rows = None, None
         if got is not None:
             v, self.E = got
             it = iter(v)
             entries = [[(i, next(it), next(it)) for i, _ in col] for col in cols]
             self.fixed = [(next(it), next(it), col) for col in entries]
+            rows = {}
+            for j, (_, _, col) in enumerate(self.fixed):
+                for i, wl, wh in col:
+                    rows.setdefault(i, []).append((j, wl, wh))
+            if len(cols) >= PACK_MIN_COLUMNS and sum(map(len, cols)) >= PACK_MIN_ENTRIES * len(rows):
+                # kernel: the entries by row, for the columns packed into one integer per end
+                self.rows, self.packs = sorted(rows.items()), {}
+                self.wbits = max([max(abs(wl), abs(wh)).bit_length() for col in entries for _, wl, wh in col], default=0)
+                self.bbits = max([max(abs(bl), abs(bh)).bit_length() for bl, bh, _ in self.fixed])
+                self.terms = max(len(col) for col in cols)
 
     @classmethod
     def dense(cls, M: list, b: list | None = None) -> "FixedDot":
@@ -121,6 +146,10 @@ class FixedDot:
         if got is None:
             return [idot(b, [(X[i], w) for i, w in col]) for b, col in zip(self.b, self.cols)]
         v, Ex = got
+        if self.rows is not None:
+            out = self._packed(v, Ex)
+            if out is not None:
+                return out
         xs, shift, e, out = list(zip(v[0::2], v[1::2])), -Ex, self.E + Ex, []
         for blo, bhi, col in self.fixed:
             lo, hi = blo << shift, bhi << shift
@@ -137,6 +166,74 @@ class FixedDot:
                     hi += max(xl * wl, xh * wh)
             out.append((libmp.from_man_exp(lo, e, IV_PREC, FLOOR), libmp.from_man_exp(hi, e, IV_PREC, CEIL)))
         return out
+
+    def _pack(self, k: int) -> tuple:
+        """The columns packed at k bits per digit (docs/CERTIFICATE.md, Arithmetic, "packed
+        columns"): per row i and case of X_i (>= 0; <= 0; containing 0 inside), the integers
+        sum_j c_j 2^(k j) whose products with X_i's ends xl, xh sum to the lower and the upper
+        end's terms of row i in every column j (the end points named in the class docstring),
+        the entries where X_i contains 0 inside and w does too (then min/max, not linear) left
+        apart; and the biases and the offset sum_j 2^(k j + k - 1) packed alike."""
+        got = self.packs.get(k)
+        if got is None:
+            if len(self.packs) == PACK_WIDTHS:
+                self.packs.clear()
+            rows = []
+            for i, entries in self.rows:
+                pos, neg, mix, apart = [0] * 4, [0] * 4, [0] * 4, []   # (lo: of xl, of xh; hi: of xl, of xh)
+                for j, wl, wh in entries:
+                    s = k * j
+                    pos[0 if wl >= 0 else 1] += wl << s   # x >= 0: lo = (xl if wl >= 0 else xh) wl
+                    pos[3 if wh >= 0 else 2] += wh << s   #         hi = (xh if wh >= 0 else xl) wh
+                    neg[0 if wh >= 0 else 1] += wh << s   # x <= 0: lo = (xl if wh >= 0 else xh) wh
+                    neg[3 if wl >= 0 else 2] += wl << s   #         hi = (xh if wl >= 0 else xl) wl
+                    if wl >= 0:                            # xl < 0 < xh: lo = xl wh, hi = xh wh
+                        mix[0] += wh << s
+                        mix[3] += wh << s
+                    elif wh <= 0:                          #              lo = xh wl, hi = xl wl
+                        mix[1] += wl << s
+                        mix[2] += wl << s
+                    else:                                  #              min(xl wh, xh wl), max(xl wl, xh wh)
+                        apart.append((j, wl, wh))
+                rows.append((i, pos, neg, mix, apart))
+            m = len(self.fixed)
+            got = self.packs[k] = (rows, sum(bl << (k * j) for j, (bl, _, _) in enumerate(self.fixed)),
+                                   sum(bh << (k * j) for j, (_, bh, _) in enumerate(self.fixed)),
+                                   sum(1 << (k * j + k - 1) for j in range(m)))
+        return got
+
+    def _packed(self, v: list, Ex: int) -> list | None:
+        """__call__ with the columns packed into one integer per end: every digit of the packed
+        sums is a column's exact end (|digit| < 2^(k-1), k from the bit sizes), read back by
+        shifting and masking; None (then the column loop) if k would pass PACK_BITS."""
+        shift, m = -Ex, len(self.fixed)
+        xbits = max(max(v), -min(v)).bit_length()
+        k = max(self.bbits + shift, xbits + self.wbits) + (self.terms + 1).bit_length() + 1
+        k = -(-k // 64) * 64
+        if len(self.rows) * 12 * m * k > PACK_BITS:
+            return None
+        rows, blo, bhi, offset = self._pack(k)
+        lo, hi, apart = blo << shift, bhi << shift, []
+        for i, pos, neg, mix, odd in rows:
+            xl, xh = v[2 * i], v[2 * i + 1]
+            if xl >= 0:
+                c = pos
+            elif xh <= 0:
+                c = neg
+            else:
+                c = mix
+                if odd:
+                    apart.append((xl, xh, odd))
+            lo += xl * c[0] + xh * c[1]
+            hi += xl * c[2] + xh * c[3]
+        los, his = _digits(lo + offset, m, k), _digits(hi + offset, m, k)
+        for xl, xh, odd in apart:
+            for j, wl, wh in odd:
+                los[j] += min(xl * wh, xh * wl)
+                his[j] += max(xl * wl, xh * wh)
+        e = self.E + Ex
+        return [(libmp.from_man_exp(a, e, IV_PREC, FLOOR), libmp.from_man_exp(b, e, IV_PREC, CEIL))
+                for a, b in zip(los, his)]
 
 
 class Powers:

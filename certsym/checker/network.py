@@ -192,18 +192,15 @@ def _jacobian(N: Network, Wiv: dict, n: int, d0: list | None, d1: list) -> list:
 
 class Pattern:
     """What depends on a leaf's activation pattern alone (the relu' range of every ReLU
-    pre-activation over the leaf): the Jacobian J, and the hidden layer and output restricted
-    to the hidden units that are not inactive there (relu' = [0, 0], so relu(z) = [0, 0] on
-    the leaf and, by inclusion isotonicity, at every point of it: such a unit adds exactly 0 to
-    the output's sums, so leaving it out gives the same values)."""
+    pre-activation over the leaf): the Jacobian J, and the output restricted to the hidden
+    units that are not inactive there (relu' = [0, 0], so relu(z) = [0, 0] on the leaf and, by
+    inclusion isotonicity, at every point of it: such a unit adds exactly 0 to the output's
+    sums, so leaving it out gives the same values)."""
 
     def __init__(self, N: Network, Wiv: dict, n: int, d0: list | None, d1: list):
         self.J = _jacobian(N, Wiv, n, d0, d1)
         self.units = [j for j, d in enumerate(d1) if d != ZERO]
-        H, W0 = len(d1), Wiv["W_0"]
-        self.fixed = Wiv.get("Lf")
-        self.L0 = FixedDot([[(i, W0[i * H + j]) for i in range(N.n_in)] for j in self.units],
-                           [Wiv["b_0"][j] for j in self.units])
+        self.fixed, self.L0 = Wiv.get("Lf"), Wiv["L0"]
         self.L1 = FixedDot([[(k, Wiv["W_1"][j]) for k, j in enumerate(self.units)]], [Wiv["b_1"][0]])
 
     def forward(self, z1: list) -> tuple:
@@ -211,16 +208,18 @@ class Pattern:
         return self.L1([relu(z1[j]) for j in self.units])[0]
 
     def at_point(self, C: list) -> tuple:
-        """iv_forward over the weight box at a point C of the leaf."""
+        """iv_forward over the weight box at a point C of the leaf (the whole hidden layer,
+        each column its own exact sum, then the output over the pattern's units)."""
         h0 = C if self.fixed is None else [relu(z) for z in self.fixed(C)]
-        return self.L1([relu(z) for z in self.L0(h0)])[0]
+        z1 = self.L0(h0)
+        return self.L1([relu(z1[j]) for j in self.units])[0]
 
 
 class Patterns:
     """kernel: each leaf's Pattern computed once per pattern and weight box (a chunk's leaves
     share few: chesi_4d's 28,209 cond leaves have 1,575 patterns over its 28 chunks). At most
-    MAX_PATTERN_ENTRIES network entries are kept (a Pattern's size: its units times the inputs
-    and output); past them, each leaf's Pattern is made for it alone (the same values)."""
+    MAX_PATTERN_ENTRIES entries are kept (a Pattern's size: its key's relu' ranges, its units
+    and the Jacobian's n entries); past them, each leaf's Pattern is made for it alone (the same values)."""
 
     def __init__(self, N: Network, Wiv: dict):
         self.N, self.Wiv, self.seen, self.entries = N, Wiv, {}, 0
@@ -232,7 +231,7 @@ class Patterns:
         got = self.seen.get(key)
         if got is None:
             got = Pattern(self.N, self.Wiv, n, d0, d1)
-            size = len(got.units) * (self.N.n_in + 2) + n
+            size = len(key[1]) + len(key[0] or ()) + len(got.units) + n
             if self.entries + size <= MAX_PATTERN_ENTRIES:
                 self.seen[key], self.entries = got, self.entries + size
         return got
