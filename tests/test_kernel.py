@@ -104,7 +104,7 @@ def test_fixeddot_matrices_give_idots_values(n, m, density, narrow, monkeypatch)
         assert F(X) == want
         if F.rows is not None:
             v, Ex = _ints([e for x in X for e in x], 0)
-            packed += F._packed(v, Ex) == want
+            packed += kernel.rounded(*F._packed(v, Ex)) == want
             widths |= set(F.packs)
     if m >= 8:
         assert packed > 1400 and (min(widths) == 64 if narrow else len(widths) >= 2 and max(widths) >= 192)

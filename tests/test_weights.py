@@ -386,15 +386,50 @@ def test_activation_patterns_give_the_full_networks_values(name, kept, monkeypat
     for width in (0.01, 0.1, 1.0) * 40:
         lo = rng.uniform(box[:, 0], box[:, 1] - width)
         X = [arithmetic.span_interval(Fraction(a), Fraction(a + width)) for a in lo]
-        pre = network.iv_preactivations(N, Wiv, X)
-        pattern = patterns.of(len(X), pre)
-        assert pattern.forward(pre[1]) == network.iv_forward(N, Wiv, X, pre)
-        assert pattern.J == network.iv_jacobian(N, Wiv, X, pre)
+        hidden = network.iv_hidden(N, Wiv, X)
+        pattern = patterns.of(len(X), *hidden[:2])
+        assert pattern.forward(hidden[2]) == network.iv_forward(N, Wiv, X, hidden)
+        assert pattern.J == network.iv_jacobian(N, Wiv, X, hidden)
         C = [(m, m) for m in map(arithmetic.midpoint, X)]
         assert pattern.at_point(C) == network.iv_forward(N, Wiv, C)
-        kinds |= {arithmetic.drelu(z) for z in pre[1]}
+        kinds |= set(hidden[1])
     assert len(kinds) == 3                                   # on, off and straddling units
     assert 0 < len(patterns.seen) < 120 if kept else not patterns.seen   # shared, or none kept
+
+
+@pytest.mark.parametrize("name", ["pendulum_all", "chesi_4d"])
+def test_the_exact_hidden_layer_lies_inside_the_rounded_one_and_bounds_the_network(name):
+    """The checker's hidden layer is summed exactly, not rounded: its relu' ranges are the
+    rounded layer's, its output interval lies inside the one the rounded layer gives (z1
+    rounded outward, relu, the output's exact sum rounded once) and contains the network's
+    float values at sampled points of the leaf and weights of the box."""
+    from certsym.checker.kernel import rounded
+    s = load_system(BENCH / f"{name}.toml")
+    bnn = BNN.load(s.weights_path, s.n)
+    N = network.parse_network(network_json(bnn), s.n)
+    mu, sd = bnn.exact_mean_vector(), bnn.exact_std_vector()
+    Wiv = network.iv_network(N, [m - s_ for m, s_ in zip(mu, sd)], [m + s_ for m, s_ in zip(mu, sd)])
+    rng = np.random.default_rng(4)
+    box = np.array([[float(a), float(b)] for a, b in s.domain.bounding_box()])
+    tighter = 0
+    for width in (0.01, 0.1, 1.0) * 30:
+        lo = rng.uniform(box[:, 0], box[:, 1] - width)
+        X = [arithmetic.span_interval(Fraction(a), Fraction(a + width)) for a in lo]
+        d0, d1, h = network.iv_hidden(N, Wiv, X)
+        h0 = X if N.fixed is None else [arithmetic.relu(z) for z in Wiv["Lf"](X)]
+        z1 = Wiv["L0"](h0)                                        # the rounded layer
+        assert d1 == [arithmetic.drelu(z) for z in z1] and isinstance(h, tuple)
+        assert [arithmetic.relu(z) for z in z1] == [arithmetic.relu(z) for z in rounded(*Wiv["L0"].exact(h0))]
+        U, Ur = network.iv_forward(N, Wiv, X), Wiv["L1"]([arithmetic.relu(z) for z in z1])[0]
+        a, b, ar, br = (arithmetic.frac(e) for e in (*U, *Ur))
+        assert ar <= a <= b <= br
+        tighter += (ar, br) != (a, b)
+        for _ in range(10):
+            w = rng.uniform(bnn.mean_vector() - bnn.std_vector(), bnn.mean_vector() + bnn.std_vector())
+            x = rng.uniform(lo, lo + width)
+            u = bnn.forward(x[None], bnn.params_from_vector(w))[0]
+            assert a - 1e-9 <= u <= b + 1e-9
+    assert tighter > 0
 
 
 def test_a_leaf_independent_dBb_is_computed_once_with_every_leafs_value():
@@ -416,9 +451,9 @@ def test_a_leaf_independent_dBb_is_computed_once_with_every_leafs_value():
     patterns, once = network.Patterns(N, Wiv), tests.dBb
     for X in cond:
         pw = tests.pc.compute(X)
-        pre = network.iv_preactivations(N, Wiv, X)
-        pattern = patterns.of(4, pre)
-        U = pattern.forward(pre[1])
+        hidden = network.iv_hidden(N, Wiv, X)
+        pattern = patterns.of(4, *hidden[:2])
+        U = pattern.forward(hidden[2])
         A, Bb, D, F0s, F1s = tests.affine(pw)
         assert [idot(arithmetic.ZERO, dBb) for _, dBb in tests.gradient_terms(pw, D, F0s, F1s)] == once
         mv = tests.cond_mean_value(X, pw, Bb, D, F0s, F1s, U, pattern)

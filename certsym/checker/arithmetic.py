@@ -29,6 +29,7 @@ MAX_EXP = 100_000  # binary exponents of arb end points beyond this count as ove
 iadd, isub, ipow = libmpi.mpi_add, libmpi.mpi_sub, libmpi.mpi_pow_int
 ZERO = (libmp.fzero, libmp.fzero)
 ONE = (libmp.fone, libmp.fone)
+ZERO_ONE = (libmp.fzero, libmp.fone)
 _mul, _lt, FLOOR, CEIL = libmp.mpf_mul, libmp.mpf_lt, libmp.round_floor, libmp.round_ceiling
 
 
@@ -139,7 +140,7 @@ def drelu(z: tuple) -> tuple:
     [1, 1], [0, 0] or [0, 1] (docs/CERTIFICATE.md, proof A)."""
     if libmp.mpf_sign(z[0]) > 0:
         return ONE
-    return ZERO if libmp.mpf_sign(z[1]) < 0 else (libmp.fzero, libmp.fone)
+    return ZERO if libmp.mpf_sign(z[1]) < 0 else ZERO_ONE
 
 
 def compile_expr(e, index: dict, prec: int = IV_PREC):

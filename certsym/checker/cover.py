@@ -11,7 +11,7 @@ import mpmath.libmp as libmp
 from .arithmetic import IV_PREC, ZERO, frac, isub, midpoint, rat_interval, span_interval
 from .kernel import PolySet, Powers, idot, iv_poly, mean_value_form
 from .limits import MAX_LEAVES, at_most
-from .network import Network, Pattern, Patterns, iv_network, iv_preactivations
+from .network import Network, Pattern, Patterns, iv_hidden, iv_network
 from .problem import Problem
 from . import values as V
 from .values import Malformed, dct, integer, lst, rat
@@ -151,9 +151,9 @@ class LeafTests:
             hi = self.set_lie[j](self.lie[j][0].compute(X))[0][1]
             return None if libmp.mpf_sign(hi) < 0 else f"upper(g_{j}(X)) = {libmp.to_str(hi, 8)} is not < 0"
         pw = self.pc.compute(X)
-        pre = iv_preactivations(self.N, Wiv, X)
-        pattern = chunk.patterns.of(len(X), pre)
-        U = pattern.forward(pre[1])
+        d0, d1, h = iv_hidden(self.N, Wiv, X)
+        pattern = chunk.patterns.of(len(X), d0, d1)
+        U = pattern.forward(h)
         if reason == "cond":
             A, Bb, D, F0s, F1s = self.affine(pw)
             lo = idot(A, [(Bb, U)])[0]

@@ -107,6 +107,13 @@ def _digits(V: int, m: int, k: int) -> list:
     return [sum(words[j * t + s] << (64 * s) for s in range(t)) - half for j in range(m)]
 
 
+def rounded(ends: list, e: int) -> list:
+    """The intervals [lo_j, hi_j] 2^e of integer ends (lo_0, hi_0, lo_1, ...), each end rounded
+    outward at IV_PREC bits."""
+    return [(libmp.from_man_exp(a, e, IV_PREC, FLOOR), libmp.from_man_exp(b, e, IV_PREC, CEIL))
+            for a, b in zip(ends[0::2], ends[1::2])]
+
+
 class FixedDot:
     """z_j = b_j + sum of X_i w over the entries (i, w) of column j, for fixed interval columns
     (a sparse matrix: column j lists its rows i and entries w) and bias b: the entries and b as
@@ -142,15 +149,26 @@ class FixedDot:
         return cls([[(i, row[j]) for i, row in enumerate(M)] for j in range(len(M[0]))], b)
 
     def __call__(self, X: list) -> list:
-        got = None if self.fixed is None else _ints([e for x in X for e in x], 0)
+        got = self.exact(X)
         if got is None:
             return [idot(b, [(X[i], w) for i, w in col]) for b, col in zip(self.b, self.cols)]
-        v, Ex = got
+        return rounded(*got)
+
+    def exact(self, X: list) -> tuple | None:
+        """(ends, e): the columns' exact ends lo_0, hi_0, lo_1, ... as integers times 2^e, not
+        rounded; None for infinite ends or exponents spread beyond MAX_SHIFT."""
+        got = None if self.fixed is None else _ints([e for x in X for e in x], 0)
+        return None if got is None else self.exact_ints(*got)
+
+    def exact_ints(self, v: list, Ex: int) -> tuple:
+        """exact() of the inputs given as integer ends v (xl_0, xh_0, xl_1, ...) times 2^Ex."""
+        if Ex > 0:
+            v, Ex = [t << Ex for t in v], 0
         if self.rows is not None:
             out = self._packed(v, Ex)
             if out is not None:
                 return out
-        xs, shift, e, out = list(zip(v[0::2], v[1::2])), -Ex, self.E + Ex, []
+        xs, shift, out = list(zip(v[0::2], v[1::2])), -Ex, []
         for blo, bhi, col in self.fixed:
             lo, hi = blo << shift, bhi << shift
             for i, wl, wh in col:
@@ -164,8 +182,8 @@ class FixedDot:
                 else:
                     lo += min(xl * wh, xh * wl)
                     hi += max(xl * wl, xh * wh)
-            out.append((libmp.from_man_exp(lo, e, IV_PREC, FLOOR), libmp.from_man_exp(hi, e, IV_PREC, CEIL)))
-        return out
+            out += (lo, hi)
+        return out, self.E + Ex
 
     def _pack(self, k: int) -> tuple:
         """The columns packed at k bits per digit (docs/CERTIFICATE.md, Arithmetic, "packed
@@ -202,10 +220,10 @@ class FixedDot:
                                    sum(1 << (k * j + k - 1) for j in range(m)))
         return got
 
-    def _packed(self, v: list, Ex: int) -> list | None:
-        """__call__ with the columns packed into one integer per end: every digit of the packed
-        sums is a column's exact end (|digit| < 2^(k-1), k from the bit sizes), read back by
-        shifting and masking; None (then the column loop) if k would pass PACK_BITS."""
+    def _packed(self, v: list, Ex: int) -> tuple | None:
+        """exact_ints with the columns packed into one integer per end: every digit of the
+        packed sums is a column's exact end (|digit| < 2^(k-1), k from the bit sizes), read
+        back from its bytes; None (then the column loop) if k would pass PACK_BITS."""
         shift, m = -Ex, len(self.fixed)
         xbits = max(max(v), -min(v)).bit_length()
         k = max(self.bbits + shift, xbits + self.wbits) + (self.terms + 1).bit_length() + 1
@@ -231,9 +249,9 @@ class FixedDot:
             for j, wl, wh in odd:
                 los[j] += min(xl * wh, xh * wl)
                 his[j] += max(xl * wl, xh * wh)
-        e = self.E + Ex
-        return [(libmp.from_man_exp(a, e, IV_PREC, FLOOR), libmp.from_man_exp(b, e, IV_PREC, CEIL))
-                for a, b in zip(los, his)]
+        out = [0] * (2 * m)
+        out[0::2], out[1::2] = los, his
+        return out, self.E + Ex
 
 
 class Powers:

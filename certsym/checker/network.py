@@ -10,9 +10,9 @@ from fractions import Fraction
 
 import flint
 
-from .arithmetic import (IV_PREC, MASS_PREC, ZERO, arb_exact, arb_precision, arb_q, drelu, imul, rat_interval,
-                         relu, span_interval)
-from .kernel import FixedDot, idot
+from .arithmetic import (IV_PREC, MASS_PREC, ONE, ZERO, ZERO_ONE, arb_exact, arb_precision, arb_q, drelu, imul,
+                         rat_interval, relu, span_interval)
+from .kernel import FixedDot, idot, rounded
 from .limits import MAX_BOXES, MAX_PATTERN_ENTRIES, MAX_UNITS, at_most
 from .values import Malformed, dct, lst, rat
 
@@ -155,27 +155,49 @@ def iv_network(N: Network, lo: list, hi: list) -> dict:
     return out
 
 
-def iv_preactivations(N: Network, Wiv: dict, X: list) -> tuple:
-    """(z0, z1): the pre-activations mb + x mW of the fixed layer (None without one) and
-    b0_j + sum_i h0_i W0_ij of the hidden layer, h0 = relu(z0) or x."""
-    z0, h0 = None, X
+def iv_hidden(N: Network, Wiv: dict, X: list) -> tuple:
+    """(d0, d1, h) over the leaf X and the weight box: the relu' ranges of the fixed layer's
+    units (None without one) and of the hidden units, and the hidden activations h =
+    relu(z1_j), z1_j = b0_j + sum_i h0_i W0_ij (h0 = relu(mb + x mW) or x). kernel: h = (ends,
+    e), the ends of every relu(z1_j) as integers times 2^e, z1_j summed exactly and not rounded
+    (each end of the rounded layer's interval is its rounding outward, so this interval lies
+    inside it and contains the same range); or, where the exact sums are not available
+    (infinite ends, exponents spread beyond MAX_SHIFT), h = [relu(z1_j)] of the rounded layer."""
+    d0, h0 = None, X
     if N.fixed is not None:
         z0 = Wiv["Lf"](X)
-        h0 = [relu(z) for z in z0]
-    return z0, Wiv["L0"](h0)
+        d0, h0 = [drelu(z) for z in z0], [relu(z) for z in z0]
+    got = Wiv["L0"].exact(h0)
+    if got is None:
+        z1 = Wiv["L0"](h0)
+        return d0, [drelu(z) for z in z1], [relu(z) for z in z1]
+    ends, e = got
+    d1 = [ONE if lo > 0 else ZERO if hi < 0 else ZERO_ONE for lo, hi in zip(ends[0::2], ends[1::2])]
+    return d0, d1, ([t if t > 0 else 0 for t in ends], e)
 
 
-def iv_forward(N: Network, Wiv: dict, X: list, pre=None) -> tuple:
-    """U = b1 + sum_j relu(z1_j) W1_j over the leaf X and the weight box."""
-    _, z1 = pre or iv_preactivations(N, Wiv, X)
-    return Wiv["L1"]([relu(z) for z in z1])[0]
+def iv_output(L1: FixedDot, h, units: list | None = None) -> tuple:
+    """U = b1 + sum_j h_j W1_j over the units (None: all) of the hidden activations h of
+    iv_hidden: one exact sum, rounded outward once."""
+    if isinstance(h, tuple):
+        ends, e = h
+        if units is not None:
+            ends = [t for j in units for t in (ends[2 * j], ends[2 * j + 1])]
+        return rounded(*L1.exact_ints(ends, e))[0] if L1.fixed is not None else L1(rounded(ends, e))[0]
+    return L1(h if units is None else [h[j] for j in units])[0]
 
 
-def iv_jacobian(N: Network, Wiv: dict, X: list, pre=None) -> list:
+def iv_forward(N: Network, Wiv: dict, X: list, hidden: tuple | None = None) -> tuple:
+    """U = b1 + sum_j relu(z1_j) W1_j over the leaf X and the weight box (hidden: iv_hidden's
+    answer on X)."""
+    return iv_output(Wiv["L1"], (hidden or iv_hidden(N, Wiv, X))[2])
+
+
+def iv_jacobian(N: Network, Wiv: dict, X: list, hidden: tuple | None = None) -> list:
     """J_k containing the Clarke generalized gradient of pi_w in x_k on X, for every w in the
     box: the chain rule through both layers with relu' in drelu (proof A)."""
-    z0, z1 = pre or iv_preactivations(N, Wiv, X)
-    return _jacobian(N, Wiv, len(X), None if z0 is None else [drelu(z) for z in z0], [drelu(z) for z in z1])
+    d0, d1, _ = hidden or iv_hidden(N, Wiv, X)
+    return _jacobian(N, Wiv, len(X), d0, d1)
 
 
 def _jacobian(N: Network, Wiv: dict, n: int, d0: list | None, d1: list) -> list:
@@ -198,21 +220,19 @@ class Pattern:
     sums, so leaving it out gives the same values)."""
 
     def __init__(self, N: Network, Wiv: dict, n: int, d0: list | None, d1: list):
+        self.N, self.Wiv = N, Wiv
         self.J = _jacobian(N, Wiv, n, d0, d1)
         self.units = [j for j, d in enumerate(d1) if d != ZERO]
-        self.fixed, self.L0 = Wiv.get("Lf"), Wiv["L0"]
         self.L1 = FixedDot([[(k, Wiv["W_1"][j]) for k, j in enumerate(self.units)]], [Wiv["b_1"][0]])
 
-    def forward(self, z1: list) -> tuple:
-        """iv_forward from the leaf's hidden pre-activations z1."""
-        return self.L1([relu(z1[j]) for j in self.units])[0]
+    def forward(self, h) -> tuple:
+        """iv_forward from the leaf's hidden activations h (iv_hidden's)."""
+        return iv_output(self.L1, h, self.units)
 
     def at_point(self, C: list) -> tuple:
         """iv_forward over the weight box at a point C of the leaf (the whole hidden layer,
-        each column its own exact sum, then the output over the pattern's units)."""
-        h0 = C if self.fixed is None else [relu(z) for z in self.fixed(C)]
-        z1 = self.L0(h0)
-        return self.L1([relu(z1[j]) for j in self.units])[0]
+        then the output over the pattern's units)."""
+        return self.forward(iv_hidden(self.N, self.Wiv, C)[2])
 
 
 class Patterns:
@@ -224,9 +244,7 @@ class Patterns:
     def __init__(self, N: Network, Wiv: dict):
         self.N, self.Wiv, self.seen, self.entries = N, Wiv, {}, 0
 
-    def of(self, n: int, pre: tuple) -> Pattern:
-        z0, z1 = pre
-        d0, d1 = None if z0 is None else [drelu(z) for z in z0], [drelu(z) for z in z1]
+    def of(self, n: int, d0: list | None, d1: list) -> Pattern:
         key = (None if d0 is None else tuple(d0), tuple(d1))
         got = self.seen.get(key)
         if got is None:
