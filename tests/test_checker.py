@@ -336,6 +336,41 @@ def test_sin_remainder_true_and_too_small():
     rejects(c, "box does not contain the Lie bounding box")
 
 
+def test_sums_enclose_expressions_on_random_boxes():
+    """The remainder test's evaluator (models.Sums: polynomial terms as one exact sum, each
+    factor once per box, sin and cos of one argument from one COS_SIN) contains the value of
+    every expression at sampled points of random boxes (mpmath at 60 digits); COS_SIN gives
+    the intervals mpi_cos and mpi_sin give, the guard included."""
+    import random
+    import mpmath
+    from certsym.checker import arithmetic
+    from certsym.checker.models import Sums
+    x, y, z = syms = sympy.symbols("x y z")
+    exprs = [30 * sympy.sin(x) + 300 * sympy.cos(x) * sympy.tan(z) - x**7 / 168 + 5 * x**3 * z - 300 * z,
+             sympy.cos(x) * (sympy.tan(z)**2 + 1) - sympy.sin(x) * y**2 + sympy.Rational(1, 3) * x * y * z,
+             sympy.exp(y) * sympy.sin(x + y) ** 2 - sympy.sqrt(y + 2) + (x + 1) ** 3, sympy.Integer(7), x - x]
+    sums = Sums(exprs, syms)
+    rng = random.Random(8)
+    mpmath.mp.dps = 60
+    for _ in range(300):
+        box = []
+        for _ in syms:
+            a = Fraction(rng.randint(-1000, 1000), 1000)
+            box.append((a, a + Fraction(rng.choice([0, 1, 10, 300]), 1000)))
+        on = sums.at([arithmetic.span_interval(a, b) for a, b in box])
+        for j, e in enumerate(exprs):
+            lo, hi = (arithmetic.frac(v) for v in on.value(j))
+            f = sympy.lambdify(syms, e, "mpmath")
+            for _ in range(3):
+                p = [a + (b - a) * Fraction(rng.randint(0, 100), 100) for a, b in box]
+                v = f(*[mpmath.mpf(q.numerator) / q.denominator for q in p])
+                assert mpmath.mpf(lo.numerator) / lo.denominator <= v <= mpmath.mpf(hi.numerator) / hi.denominator
+    for a, b in ((Fraction(-1, 3), Fraction(2)), (Fraction(5), Fraction(5)), (Fraction(-2**21), Fraction(0))):
+        X = arithmetic.span_interval(a, b)
+        cos, sin = arithmetic.COS_SIN(X, 53)
+        assert cos == arithmetic.FUNCTIONS[sympy.cos](X, 53) and sin == arithmetic.FUNCTIONS[sympy.sin](X, 53)
+
+
 def test_verify_range_direct():
     x, y = sympy.symbols("x y")
     e = sympy.sin(x) - x

@@ -86,6 +86,8 @@ def _guarded(f, name: str):
         if libmp.mpf_le(libmp.mpf_neg(GUARD), lo) and libmp.mpf_le(hi, GUARD):
             return f(x, prec)
         if name != "exp":
+            if name == "cos_sin":
+                return ((libmp.from_int(-1), libmp.fone),) * 2
             return (libmp.from_int(-1), libmp.fone) if name in ("sin", "cos") else (libmp.fninf, libmp.finf)
         clamp = lambda v: GUARD if libmp.mpf_gt(v, GUARD) else libmp.mpf_neg(GUARD) if libmp.mpf_lt(v, libmp.mpf_neg(GUARD)) else v  # noqa: E731
         a, b = f((clamp(lo), clamp(hi)), prec)
@@ -95,6 +97,9 @@ def _guarded(f, name: str):
 
 FUNCTIONS = {cls: _guarded(f, cls.__name__) for cls, f in ((sympy.sin, libmpi.mpi_sin), (sympy.cos, libmpi.mpi_cos),
                                                           (sympy.tan, libmpi.mpi_tan), (sympy.exp, libmpi.mpi_exp))}
+# (cos, sin) of one interval by one mpi_cos_sin, which mpi_cos and mpi_sin each call and take one
+# of: the same two intervals as FUNCTIONS gives cos and sin, guard included
+COS_SIN = _guarded(lambda x, prec: libmpi.mpi_cos_sin(x, prec), "cos_sin")
 
 
 def rat_interval(q: Fraction, prec: int = IV_PREC) -> tuple:

@@ -10,15 +10,80 @@ import collections
 import mpmath.libmp as libmp
 import sympy
 
-from .arithmetic import IV_PREC, compile_expr, ends, inside, midpoint, span_interval
+from fractions import Fraction
+
+from .arithmetic import COS_SIN, IV_PREC, ONE, Space, compile_expr, ends, imul, ipow, inside, midpoint, rat_interval, span_interval
 from .cover import no_gc
-from .kernel import mean_value_form
+from .kernel import PolySet, Powers, idot, iv_poly, mean_value_form
 from .limits import Malformed, Work
 from .problem import Problem
-from .values import terms_to_expr
+from .values import poly_terms, terms_to_expr
 
 BOX_BUDGET = 200_000  # boxes one remainder claim may use before it is rejected
 BFS_BOXES = 4096  # of which the first are taken breadth first
+
+
+class Sums:
+    """Expressions evaluated as sums of their terms on a box (kernel): the polynomial terms (a
+    rational times a polynomial in the states) of all of them as one PolySet over shared powers
+    (each polynomial's exact sum rounded once), every other term the product of its rational
+    coefficient and its factors, each distinct factor compiled once (compile_expr) and
+    evaluated once per box for all the expressions (sin a and cos a from one COS_SIN of a); an expression's value is
+    idot(its polynomial part, [(term, [1, 1])]) over its other terms: the exact sum of the
+    parts' ends, rounded outward once, so it contains the expression's range."""
+
+    def __init__(self, exprs: list, syms: list):
+        index, space = {s: i for i, s in enumerate(syms)}, Space([s.name for s in syms])
+        self.powers, polys, self.terms, self.factors, slot = Powers(), [], [], [], {}
+        for e in exprs:
+            terms, other = {}, []
+            for t in sympy.Add.make_args(e):
+                if t.is_polynomial(*syms):
+                    for m, c in poly_terms(t, syms, "a model's remainder").items():
+                        terms[m] = terms.get(m, 0) + c
+                    continue
+                c, rest = t.as_coeff_Mul()
+                parts = []
+                for f in sympy.Mul.make_args(rest):
+                    k = 1   # kernel: a power g^k of a function g as ipow of g's value (compile_expr's)
+                    if f.is_Pow and f.exp.is_Integer and f.exp > 1 and f.base.is_Function:
+                        f, k = f.base, int(f.exp)
+                    which, key = None, f
+                    if type(f) in (sympy.sin, sympy.cos):   # kernel: cos and sin of one argument by one call
+                        which, key = int(type(f) is sympy.sin), ("cos_sin", f.args[0])
+                    if key not in slot:
+                        slot[key] = len(self.factors)
+                        g = compile_expr(f if which is None else f.args[0], index)
+                        self.factors.append(g if which is None else (lambda X, a=g: COS_SIN(a(X), IV_PREC)))
+                    parts.append((slot[key], which, k))
+                other.append((rat_interval(Fraction(int(c.p), int(c.q))), parts))
+            polys.append(iv_poly(space.poly(terms), self.powers))
+            self.terms.append(other)
+        self.polys = PolySet(polys)
+
+    def at(self, X: list) -> "Sums.Box":
+        return Sums.Box(self, X)
+
+    class Box:
+        """The values on one box X, each factor and the polynomial parts computed once."""
+
+        def __init__(self, sums: "Sums", X: list):
+            self.sums, self.X, self.known, self.poly = sums, X, {}, None
+
+        def value(self, j: int) -> tuple:
+            S = self.sums
+            if self.poly is None:
+                self.poly = S.polys(S.powers.compute(self.X))
+            pairs = []
+            for c, parts in S.terms[j]:
+                t = c
+                for k, which, power in parts:
+                    if k not in self.known:
+                        self.known[k] = S.factors[k](self.X)
+                    v = self.known[k] if which is None else self.known[k][which]
+                    t = imul(t, v if power == 1 else ipow(v, power, IV_PREC), IV_PREC)
+                pairs.append((t, ONE))
+            return idot(self.poly[j], pairs)
 
 
 def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET, work=None, what: str = "") -> str | None:
@@ -26,12 +91,12 @@ def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET, work=None
     widest coordinate e depends on, breadth first for BFS_BOXES boxes (counterexamples early),
     then depth first (thin boxes). A box is done when the natural extension e(X) or the
     mean-value form at its midpoint m lies in [lo, hi]; e(m) outside it is a counterexample.
-    work (limits.Work), if given, is charged the size of the expressions evaluated per box."""
-    index = {s: i for i, s in enumerate(syms)}
+    e and its derivatives are evaluated as Sums. work (limits.Work), if given, is charged the
+    size of the expressions evaluated per box."""
     used = [i for i, s in enumerate(syms) if s in e.free_symbols]
-    f = compile_expr(e, index)
     derivatives = [sympy.diff(e, syms[i]) for i in used]
-    grads = [(i, compile_expr(d, index)) for i, d in zip(used, derivatives)]
+    sums = Sums([e] + derivatives, syms)
+    f = lambda X: sums.at(X).value(0)  # noqa: E731
     ops = sum(sympy.count_ops(t) + 1 for t in [e, e] + derivatives)
     queue = collections.deque([[span_interval(a, b) for a, b in box]])
     count = 0
@@ -50,9 +115,10 @@ def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET, work=None
             a, b = ends(fm)
             if (a is not None and a > hi) or (b is not None and b < lo):
                 return f"false at {where()}: value in [{libmp.to_str(fm[0], 8)}, {libmp.to_str(fm[1], 8)}]"
-            proven = inside(f(X), lo, hi)  # natural interval extension
+            on = sums.at(X)
+            proven = inside(on.value(0), lo, hi)  # natural interval extension
             if not proven and used:  # mean-value form
-                G = [g(X) for _, g in grads]
+                G = [on.value(1 + j) for j in range(len(used))]
                 proven = inside(mean_value_form(fm, G, [X[i] for i in used], [M[i] for i in used]), lo, hi)
         except (ArithmeticError, ValueError):
             proven = False  # e.g. sqrt of a negative part or a pole: split further
