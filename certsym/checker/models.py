@@ -17,10 +17,27 @@ from .cover import no_gc
 from .kernel import PolySet, Powers, idot, iv_poly, mean_value_form
 from .limits import Malformed, Work
 from .problem import Problem
-from .values import poly_terms, terms_to_expr
+from .values import terms_to_expr
 
 BOX_BUDGET = 200_000  # boxes one remainder claim may use before it is rejected
 BFS_BOXES = 4096  # of which the first are taken breadth first
+
+
+def _monomial(t, index: dict) -> tuple | None:
+    """(c, exponents) if the term t is a rational c times a product of positive integer powers
+    of the states (read from its syntax tree alone), else None."""
+    c, rest = t.as_coeff_Mul()
+    if not c.is_Rational:
+        return None
+    m = [0] * len(index)
+    for f in sympy.Mul.make_args(rest):
+        if f == 1:
+            continue
+        b, k = (f.base, f.exp) if f.is_Pow else (f, sympy.Integer(1))
+        if b not in index or not (k.is_Integer and k > 0):
+            return None
+        m[index[b]] += int(k)
+    return Fraction(int(c.p), int(c.q)), tuple(m)
 
 
 class Sums:
@@ -38,9 +55,9 @@ class Sums:
         for e in exprs:
             terms, other = {}, []
             for t in sympy.Add.make_args(e):
-                if t.is_polynomial(*syms):
-                    for m, c in poly_terms(t, syms, "a model's remainder").items():
-                        terms[m] = terms.get(m, 0) + c
+                got = _monomial(t, index)
+                if got is not None:
+                    terms[got[1]] = terms.get(got[1], 0) + got[0]
                     continue
                 c, rest = t.as_coeff_Mul()
                 parts = []
