@@ -224,6 +224,8 @@ class FixedDot:
         """exact_ints with the columns packed into one integer per end: every digit of the
         packed sums is a column's exact end (|digit| < 2^(k-1), k from the bit sizes), read
         back from its bytes; None (then the column loop) if k would pass PACK_BITS."""
+        if not v:
+            return None
         shift, m = -Ex, len(self.fixed)
         xbits = max(max(v), -min(v)).bit_length()
         k = max(self.bbits + shift, xbits + self.wbits) + (self.terms + 1).bit_length() + 1
