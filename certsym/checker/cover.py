@@ -142,7 +142,7 @@ class LeafTests:
             if holds(second):
                 chunk.mean_value_first = not chunk.mean_value_first
                 return None
-            lo, hi = self.B_range(X, (first, second) if forms[0] == self.B_natural else (second, first))
+            lo, hi = self.B_range(X, (second, first) if chunk.mean_value_first else (first, second))
             if reason == "B>0":
                 return f"lower(B(X)) = {libmp.to_str(lo, 8)} is not > 0"
             return f"upper(B(X)) = {libmp.to_str(hi, 8)} is not < 0"

@@ -6,13 +6,13 @@ run on the workers, all at once, and their work is charged in order afterwards, 
 and limits are those of this process alone (check_models)."""
 
 import collections
+from fractions import Fraction
 
 import mpmath.libmp as libmp
 import sympy
 
-from fractions import Fraction
-
-from .arithmetic import COS_SIN, IV_PREC, ONE, Space, compile_expr, ends, imul, ipow, inside, midpoint, rat_interval, span_interval
+from .arithmetic import (COS_SIN, IV_PREC, ONE, Space, compile_expr, ends, imul, inside, ipow, midpoint, rat_interval,
+                         span_interval)
 from .cover import no_gc
 from .kernel import PolySet, Powers, idot, iv_poly, mean_value_form
 from .limits import Malformed, Work
@@ -41,17 +41,18 @@ def _monomial(t, index: dict) -> tuple | None:
 
 
 class Sums:
-    """Expressions evaluated as sums of their terms on a box (kernel): the polynomial terms (a
-    rational times a polynomial in the states) of all of them as one PolySet over shared powers
-    (each polynomial's exact sum rounded once), every other term the product of its rational
-    coefficient and its factors, each distinct factor compiled once (compile_expr) and
-    evaluated once per box for all the expressions (sin a and cos a from one COS_SIN of a); an expression's value is
-    idot(its polynomial part, [(term, [1, 1])]) over its other terms: the exact sum of the
-    parts' ends, rounded outward once, so it contains the expression's range."""
+    """Expressions evaluated as sums of their terms on a box (kernel): an expression's monomial
+    terms (a rational times positive integer powers of the states, _monomial) as one PolySet,
+    the powers shared by all the expressions (its exact sum rounded once); every other term the
+    product of its rational coefficient and its factors, each distinct factor compiled once
+    (compile_expr) and evaluated once per box for all the expressions (sin a and cos a from one
+    COS_SIN of a); an expression's value is idot(its polynomial part, [(term, [1, 1])]) over
+    its other terms: the exact sum of the parts' ends, rounded outward once, so it contains the
+    expression's range."""
 
     def __init__(self, exprs: list, syms: list):
         index, space = {s: i for i, s in enumerate(syms)}, Space([s.name for s in syms])
-        self.powers, polys, self.terms, self.factors, slot = Powers(), [], [], [], {}
+        self.powers, self.polys, self.terms, self.factors, slot = Powers(), [], [], [], {}
         for e in exprs:
             terms, other = {}, []
             for t in sympy.Add.make_args(e):
@@ -74,23 +75,22 @@ class Sums:
                         self.factors.append(g if which is None else (lambda X, a=g: COS_SIN(a(X), IV_PREC)))
                     parts.append((slot[key], which, k))
                 other.append((rat_interval(Fraction(int(c.p), int(c.q))), parts))
-            polys.append(iv_poly(space.poly(terms), self.powers))
+            self.polys.append(PolySet([iv_poly(space.poly(terms), self.powers)]))
             self.terms.append(other)
-        self.polys = PolySet(polys)
 
     def at(self, X: list) -> "Sums.Box":
         return Sums.Box(self, X)
 
     class Box:
-        """The values on one box X, each factor and the polynomial parts computed once."""
+        """The values on one box X: the powers and each factor computed once, when first needed."""
 
         def __init__(self, sums: "Sums", X: list):
-            self.sums, self.X, self.known, self.poly = sums, X, {}, None
+            self.sums, self.X, self.known, self.pw = sums, X, {}, None
 
         def value(self, j: int) -> tuple:
             S = self.sums
-            if self.poly is None:
-                self.poly = S.polys(S.powers.compute(self.X))
+            if self.pw is None:
+                self.pw = S.powers.compute(self.X)
             pairs = []
             for c, parts in S.terms[j]:
                 t = c
@@ -100,7 +100,7 @@ class Sums:
                     v = self.known[k] if which is None else self.known[k][which]
                     t = imul(t, v if power == 1 else ipow(v, power, IV_PREC), IV_PREC)
                 pairs.append((t, ONE))
-            return idot(self.poly[j], pairs)
+            return idot(S.polys[j](self.pw)[0], pairs)
 
 
 def verify_range(e, syms: list, box, lo, hi, budget: int = BOX_BUDGET, work=None, what: str = "") -> str | None:
