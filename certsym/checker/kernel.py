@@ -29,21 +29,6 @@ def _rounded_dot(init: tuple, pairs: list) -> tuple:
     return acc
 
 
-def _plus(m: int, e: int, p: tuple, q: tuple) -> tuple:
-    """m 2^e + p * q exactly, as (m', e') (e' None beyond MAX_SHIFT)."""
-    t = p[1] * q[1]
-    if not t:
-        return m, e
-    f = p[2] + q[2]
-    if p[0] != q[0]:
-        t = -t
-    if not m:
-        return t, f
-    if f >= e:
-        return (m + (t << (f - e)), e) if f - e <= MAX_SHIFT else (m, None)
-    return ((m << (e - f)) + t, f) if e - f <= MAX_SHIFT else (m, None)
-
-
 def idot(init: tuple, pairs) -> tuple:
     """init + sum of x * y over the interval pairs, each end accumulated exactly and rounded
     outward once at IV_PREC bits (libmp.from_man_exp, floor and ceiling). The end points of each
@@ -78,10 +63,38 @@ def idot(init: tuple, pairs) -> tuple:
         else:                                # both contain 0 inside: compare exact products
             p, q = (a, d) if libmp.mpf_le(libmp.mpf_mul(a, d), libmp.mpf_mul(b, c)) else (b, c)
             r, t = (b, d) if libmp.mpf_le(libmp.mpf_mul(a, c), libmp.mpf_mul(b, d)) else (a, c)
-        lm, le = _plus(lm, le, p, q)          # lower end += p * q exactly
-        hm, he = _plus(hm, he, r, t)          # upper end += r * t exactly
-        if le is None or he is None:
-            return _rounded_dot(init, pairs)
+        # lower end += p * q and upper end += r * t exactly (m 2^f added to lm 2^le, aligned to
+        # the smaller exponent; beyond MAX_SHIFT bits of alignment, the term-by-term result)
+        m = p[1] * q[1]
+        if m:
+            f = p[2] + q[2]
+            if p[0] != q[0]:
+                m = -m
+            if not lm:
+                lm, le = m, f
+            elif f >= le:
+                if f - le > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                lm += m << (f - le)
+            else:
+                if le - f > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                lm, le = (lm << (le - f)) + m, f
+        m = r[1] * t[1]
+        if m:
+            f = r[2] + t[2]
+            if r[0] != t[0]:
+                m = -m
+            if not hm:
+                hm, he = m, f
+            elif f >= he:
+                if f - he > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                hm += m << (f - he)
+            else:
+                if he - f > MAX_SHIFT:
+                    return _rounded_dot(init, pairs)
+                hm, he = (hm << (he - f)) + m, f
     return libmp.from_man_exp(lm, le, IV_PREC, FLOOR), libmp.from_man_exp(hm, he, IV_PREC, CEIL)
 
 
