@@ -15,6 +15,7 @@ from fractions import Fraction
 from pathlib import Path
 
 import flint
+import mpmath.libmp as libmp
 import numpy as np
 import pytest
 
@@ -535,6 +536,77 @@ def test_interval_polynomial_encloses_exact_values():
     lo, hi = (arithmetic.frac(e) for e in sq(pw.compute([arithmetic.span_interval(Fraction(-1, 2), Fraction(1, 4)),
                                                           arithmetic.span_interval(Fraction(0), Fraction(0))]))[0])
     assert lo == 0 and hi == Fraction(1, 4)
+
+
+def test_exact_power_tables_give_the_exact_interval_sums_rounded_once():
+    """Powers.exact and PolySet.exact (a leaf whose ends are integers times one power of 2):
+    each power's range is exact, and each polynomial's value is the exact interval-arithmetic
+    sum (the monomials' ranges as exact interval products, each term's [min, max] of the four
+    end products with its coefficient's interval, plus the init) rounded outward once, so it
+    lies inside the mpf path's value (Powers.compute, imul) and contains every exact value on
+    the box. Boxes with dyadic ends, with 53-bit ends, straddling 0, points; with infinite ends
+    or ends finer than 2^-EXACT_MAX_EXP, ends_ints is None and table() gives the mpf powers."""
+    rng = random.Random(11)
+    ctx = flint.fmpq_mpoly_ctx.get(("x", 3), "degrevlex")
+    F = arithmetic.frac
+
+    def mul(x, y):
+        t = [a * b for a in x for b in y]
+        return min(t), max(t)
+    checked = 0
+    for trial in range(40):
+        pw, polys, compiled = kernel.Powers(), [], []
+        for k in range(4):
+            terms = {m: Fraction(rng.randint(-9, 9), rng.choice([1, 3, 7, 2**40 + 1]))
+                     for m in itertools.product(range(5), repeat=3) if sum(m) <= 5 and rng.random() < 0.3}
+            terms = {(0, 0, 0): Fraction(5, 3)} if k == 3 else terms
+            polys.append(terms)
+            compiled.append(kernel.iv_poly(ctx.from_dict({m: flint.fmpq(c.numerator, c.denominator)
+                                                          for m, c in terms.items() if c}), pw))
+        inits = [arithmetic.span_interval(Fraction(rng.randint(-9, 0), 7), Fraction(rng.randint(0, 9), 3))
+                 for _ in compiled]
+        ps = kernel.PolySet(compiled, inits, powers=pw)
+        box = []
+        for _ in range(3):
+            den = rng.choice([1, 4, 64, 2**20, 7, 10])     # 7 and 10: 53-bit ends
+            a = Fraction(rng.randint(-40, 40), den)
+            box.append((a, a if rng.random() < 0.2 else a + Fraction(rng.randint(1, 40), den)))
+        X = [arithmetic.span_interval(a, b) for a, b in box]
+        Xi = kernel.ends_ints(X)
+        assert Xi is not None and pw.table(X, None) == pw.compute(X)
+        table = pw.table(X, Xi)
+        for (i, k), (lo, hi) in zip(pw.pairs, table[0], strict=True):    # the exact power ranges
+            a, b = F(X[i][0]), F(X[i][1])
+            ends = [a ** k, b ** k] + ([Fraction(0)] if a < 0 < b else [])
+            assert Fraction(lo) * Fraction(2) ** (k * table[1]) == min(ends)
+            assert Fraction(hi) * Fraction(2) ** (k * table[1]) == max(ends)
+        exact, rounded = ps(table), ps(pw.compute(X))
+        points = list(itertools.product(*box))
+        for terms, comp, value, mpf_value, init in zip(polys, compiled, exact, rounded, inits, strict=True):
+            lo, hi = F(init[0]), F(init[1])
+            for c, slots in comp:
+                m = (Fraction(1), Fraction(1))
+                for s_ in slots:
+                    i, k = pw.pairs[s_]
+                    a, b = F(X[i][0]), F(X[i][1])
+                    m = mul(m, (a ** k, b ** k) if k % 2 or a >= 0 else (b ** k, a ** k) if b <= 0
+                            else (Fraction(0), max(-a, b) ** k))
+                t = mul((F(c[0]), F(c[1])), m)
+                lo, hi = lo + t[0], hi + t[1]
+            once = (libmp.from_rational(lo.numerator, lo.denominator, 53, libmp.round_floor),
+                    libmp.from_rational(hi.numerator, hi.denominator, 53, libmp.round_ceiling))
+            assert value == once, trial
+            assert F(mpf_value[0]) <= F(value[0]) and F(value[1]) <= F(mpf_value[1])
+            for x in points:
+                v = sum(c * x[0] ** i * x[1] ** j * x[2] ** k for (i, j, k), c in terms.items())
+                assert F(value[0]) - F(init[0]) <= v <= F(value[1]) - F(init[1])
+            checked += 1
+    assert checked == 160
+    # no common exponent: infinite ends, or ends finer than 2^-EXACT_MAX_EXP
+    fine = libmp.from_man_exp(3, -kernel.EXACT_MAX_EXP - 2)
+    for X in ([(libmp.fninf, libmp.fone)] * 3, [(libmp.fzero, fine)] * 3):
+        assert kernel.ends_ints(X) is None
+    assert kernel.ends_ints([(libmp.fzero, libmp.from_man_exp(3, -kernel.EXACT_MAX_EXP))] * 3) is not None
 
 
 def test_interval_network_encloses_exact_values():

@@ -9,7 +9,7 @@ import re
 import mpmath.libmp as libmp
 
 from .arithmetic import IV_PREC, ZERO, frac, isub, midpoint, rat_interval, span_interval
-from .kernel import PolySet, Powers, idot, iv_poly, mean_value_form
+from .kernel import PolySet, Powers, ends_ints, idot, iv_poly, mean_value_form
 from .limits import MAX_LEAVES, at_most
 from .network import Network, Pattern, Patterns, iv_hidden, iv_network
 from .problem import Problem
@@ -39,16 +39,19 @@ class LeafTests:
         else:
             self.p = c(P.p)
         # kernel: the polynomials evaluated together on a leaf are PolySets (each monomial once)
-        self.set_B, self.set_dB = PolySet([self.B]), PolySet(self.dB)
-        self.set_lie = [PolySet([g]) for _, g in self.lie]
+        # (with their Powers: on a leaf whose ends are integers times one power of 2, the power
+        # and monomial ranges are exact, Powers.exact and PolySet.exact)
+        self.set_B, self.set_dB = PolySet([self.B], powers=self.pB), PolySet(self.dB, powers=self.pD)
+        self.set_lie = [PolySet([g], powers=pw) for pw, g in self.lie]
         if target == "state-wise":
             # kernel: F0_i + R0_i and F1_i + R1_i as one exact sum each (R0_i, R1_i the inits)
             self.set_parts = PolySet([q for part in self.parts for q in part[:3]],
-                                     [r for _, _, _, R0, R1 in self.parts for r in (ZERO, R0, R1)])
+                                     [r for _, _, _, R0, R1 in self.parts for r in (ZERO, R0, R1)], self.pc)
             self.pairs = sorted({(min(i, k), max(i, k)) for k, row in enumerate(self.second)
                                  for i, (ddB, _, _) in enumerate(row) if ddB})
             self.set_second = PolySet([self.second[k][i][0] for i, k in self.pairs]
-                                      + [q for row in self.second for _, dF0, dF1 in row for q in (dF0, dF1)])
+                                      + [q for row in self.second for _, dF0, dF1 in row for q in (dF0, dF1)],
+                                      powers=self.pc)
             # kernel: dBb_k = sum_i d2B/dx_i dx_k F1s_i + D_i dF1_i/dx_k is the same on every leaf
             # when the second derivatives of B it uses and those F1s are constants and no dF1 is
             # nonzero: then computed once, here, as every leaf would (the parts at any point)
@@ -60,7 +63,7 @@ class LeafTests:
                 _, _, D0, F0s0, F1s0 = self.affine(pw0)
                 self.dBb = [idot(ZERO, dBb) for _, dBb in self.gradient_terms(pw0, D0, F0s0, F1s0)]
         else:
-            self.set_p = PolySet([self.p])
+            self.set_p = PolySet([self.p], powers=self.pc)
         # interval operations of one leaf test at most (the cover budget, limits.py): every
         # compiled polynomial twice (the extension and the mean-value form), the network's
         # passes over both layers (forward pass, Jacobian) for every coordinate
@@ -102,21 +105,22 @@ class LeafTests:
     def cond_mean_value(self, X, pw, Bb, D, F0s, F1s, U, pattern: Pattern):
         """Lower end of the mean-value form of A + Bb*pi at the midpoint (docs/CERTIFICATE.md)."""
         C = [(m, m) for m in map(midpoint, X)]
-        Ac, Bc, _, _, _ = self.affine(self.pc.compute(C))
+        Ci = ends_ints(C)
+        Ac, Bc, _, _, _ = self.affine(self.pc.table(C, Ci))
         G = []
         for k, (dA, dBb) in enumerate(self.gradient_terms(pw, D, F0s, F1s)):
             dBb_k = self.dBb[k] if self.dBb is not None else idot(ZERO, dBb)
             G.append(idot(ZERO, dA + [(dBb_k, U), (Bb, pattern.J[k])]))
-        return mean_value_form(idot(Ac, [(Bc, pattern.at_point(C))]), G, X, C)[0]
+        return mean_value_form(idot(Ac, [(Bc, pattern.at_point(C, Ci))]), G, X, C)[0]
 
-    def B_natural(self, X: list) -> tuple:
-        """The natural extension of B over X."""
-        return self.set_B(self.pB.compute(X))[0]
+    def B_natural(self, X: list, Xi: tuple | None = None) -> tuple:
+        """The natural extension of B over X (Xi: X's ends as integers, ends_ints, if computed)."""
+        return self.set_B(self.pB.table(X, Xi))[0]
 
-    def B_mean_value(self, X: list) -> tuple:
+    def B_mean_value(self, X: list, Xi: tuple | None = None) -> tuple:
         """The mean-value form of B over X at its midpoint."""
         C = [(m, m) for m in map(midpoint, X)]
-        return mean_value_form(self.set_B(self.pB.compute(C))[0], self.set_dB(self.pD.compute(X)), X, C)
+        return mean_value_form(self.set_B(self.pB.table(C, ends_ints(C)))[0], self.set_dB(self.pD.table(X, Xi)), X, C)
 
     def B_range(self, X: list, forms: tuple | None = None) -> tuple:
         """B(X): the natural extension intersected with the mean-value form at the midpoint
@@ -128,6 +132,7 @@ class LeafTests:
         """None if the leaf X discharges by its reason over the weight box Wiv, else why;
         chunk: what the leaf tests of a chunk on that weight box share (kernel)."""
         chunk = chunk or ChunkState(self.N, Wiv)
+        Xi = ends_ints(X)
         if reason in ("B>0", "B<0"):
             # kernel: lower(B(X)) > 0 holds iff it holds for one of the two forms (the intersection
             # takes the larger lower end): the form that discharged the chunk's last B leaf first
@@ -135,10 +140,10 @@ class LeafTests:
             forms = [self.B_natural, self.B_mean_value]
             if chunk.mean_value_first:
                 forms.reverse()
-            first = forms[0](X)
+            first = forms[0](X, Xi)
             if holds(first):
                 return None
-            second = forms[1](X)
+            second = forms[1](X, Xi)
             if holds(second):
                 chunk.mean_value_first = not chunk.mean_value_first
                 return None
@@ -148,10 +153,10 @@ class LeafTests:
             return f"upper(B(X)) = {libmp.to_str(hi, 8)} is not < 0"
         if reason.startswith("out:"):
             j = int(reason[4:])
-            hi = self.set_lie[j](self.lie[j][0].compute(X))[0][1]
+            hi = self.set_lie[j](self.lie[j][0].table(X, Xi))[0][1]
             return None if libmp.mpf_sign(hi) < 0 else f"upper(g_{j}(X)) = {libmp.to_str(hi, 8)} is not < 0"
-        pw = self.pc.compute(X)
-        d0, d1, h = iv_hidden(self.N, Wiv, X)
+        pw = self.pc.table(X, Xi)
+        d0, d1, h = iv_hidden(self.N, Wiv, X, Xi)
         pattern = chunk.patterns.of(len(X), d0, d1)
         U = pattern.forward(h)
         if reason == "cond":

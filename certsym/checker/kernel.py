@@ -2,8 +2,10 @@
 computes, not in what: interval dot products accumulated exactly and rounded outward once (idot,
 FixedDot for fixed columns: the network's weights, the polynomials' coefficients), the mean-value
 form, and polynomials compiled once and evaluated together (PolySet: each power and monomial a
-leaf needs computed once per leaf and shared by all terms). Every value contains the exact
-range; idot and FixedDot lie inside the term-by-term imul/iadd result."""
+leaf needs computed once per leaf and shared by all terms; exactly, as integers, on a leaf whose
+ends are integers times one power of 2: Powers.exact). Every value contains the exact range;
+idot and FixedDot lie inside the term-by-term imul/iadd result, the exact powers' values inside
+the rounded powers' ones."""
 
 import struct
 from fractions import Fraction
@@ -20,6 +22,7 @@ MAX_SHIFT = 2048  # idot: alignments beyond this many bits take the rounded path
 # PACK_MIN_ENTRIES entries per row on average (a dense layer: fewer make the loop faster); it keeps
 # the packed columns of PACK_WIDTHS digit widths k at once, each at most PACK_BITS bits in all
 PACK_MIN_COLUMNS, PACK_MIN_ENTRIES, PACK_WIDTHS, PACK_BITS = 8, 3, 2, 1 << 18
+EXACT_MAX_EXP = 256  # ends_ints: a leaf whose ends need more fractional bits takes the mpf powers
 
 
 def _rounded_dot(init: tuple, pairs: list) -> tuple:
@@ -270,7 +273,8 @@ class FixedDot:
 
 
 class Powers:
-    """The power ranges X_i^k one leaf test needs (isquare, mpi_pow_int: outward rounded, even powers >= 0)."""
+    """The power ranges X_i^k one leaf test needs (isquare, mpi_pow_int: outward rounded, even
+    powers >= 0); kernel: or exactly, from the leaf's integer ends (exact(), table())."""
 
     def __init__(self):
         self.pairs, self.slot = [], {}
@@ -283,6 +287,37 @@ class Powers:
 
     def compute(self, X: list) -> list:
         return [X[i] if k == 1 else isquare(X[i]) if k == 2 else ipow(X[i], k, IV_PREC) for i, k in self.pairs]
+
+    def exact(self, Xi: tuple) -> tuple:
+        """(ranges, e): the exact range of every x_i^k as integer ends (lo, hi) times 2^(k e),
+        from X's ends as integers v times 2^e (Xi = ends_ints(X)): x^k over [a, b] is [a^k, b^k]
+        for odd k or a >= 0, [b^k, a^k] for even k and b <= 0, [0, max(-a, b)^k] for even k and
+        a < 0 < b."""
+        v, e = Xi
+        out = []
+        for i, k in self.pairs:
+            a, b = v[2 * i], v[2 * i + 1]
+            if k == 1:
+                out.append((a, b))
+            elif k & 1 or a >= 0:
+                out.append((a ** k, b ** k))
+            elif b <= 0:
+                out.append((b ** k, a ** k))
+            else:
+                out.append((0, max(-a, b) ** k))
+        return out, e
+
+    def table(self, X: list, Xi: tuple | None) -> list | tuple:
+        """The power ranges for PolySet: exact() when X's integer ends Xi are given, else compute()."""
+        return self.compute(X) if Xi is None else self.exact(Xi)
+
+
+def ends_ints(X: list) -> tuple | None:
+    """kernel: X's ends xl_0, xh_0, xl_1, ... as integers v times 2^e, e <= 0 (one exponent for
+    all), for Powers.exact and FixedDot.exact_ints; None (then the raw mpf ends are used) for
+    infinite ends, exponents spread beyond MAX_SHIFT or e below -EXACT_MAX_EXP."""
+    got = _ints([t for x in X for t in x], 0)
+    return None if got is None or got[1] < -EXACT_MAX_EXP else got
 
 
 def iv_poly(poly, powers: Powers) -> list:
@@ -298,9 +333,10 @@ class PolySet:
     is, the constant monomial [1, 1]), then every polynomial as the FixedDot of its coefficients
     with those ranges, idot(0, [(monomial, coefficient)]) over its terms. So each value contains
     the polynomial's exact range over the box. With inits (an interval per polynomial), the
-    value of polynomial j is idot(inits[j], its terms): it contains inits[j] + the range."""
+    value of polynomial j is idot(inits[j], its terms): it contains inits[j] + the range. With
+    powers (the Powers of the compiled polynomials), also from Powers.exact's table (exact())."""
 
-    def __init__(self, polys: list, inits: list | None = None):
+    def __init__(self, polys: list, inits: list | None = None, powers: Powers | None = None):
         # kernel: a constant (or zero) polynomial's value is computed once, here: idot(init,
         # [([1, 1], c)]) over its terms is what the FixedDot gives it on every leaf
         self.count = len(polys)
@@ -318,6 +354,10 @@ class PolySet:
                 col.append((where[slots], c))
             cols.append(col)
         self.dot = FixedDot(cols, [inits[j] for j in self.live]) if cols else None
+        if powers is not None:   # kernel: for exact(): each monomial's degree, lifted to the largest
+            degree = [sum(powers.pairs[s][1] for s in slots) for slots in self.monomials]
+            self.top = max(degree, default=0)
+            self.lifts = [(slots, self.top - d) for slots, d in zip(self.monomials, degree)]
 
     def ranges(self, pw: list) -> list:
         out = []
@@ -331,12 +371,41 @@ class PolySet:
                 out.append(t)
         return out
 
-    def __call__(self, pw: list) -> list:
+    def exact(self, table: tuple) -> list:
+        """The monomials' ranges exactly from the power table of Powers.exact (the interval
+        product of their powers' integer ends, no rounding: [min, max] of the four end products),
+        each at 2^(top e) (a monomial of degree d shifted left by (top - d)(-e) bits), then the
+        FixedDot's exact sums rounded outward once."""
+        pp, e = table
+        vals = []
+        for slots, lift in self.lifts:
+            if not slots:
+                lo = hi = 1
+            else:
+                lo, hi = pp[slots[0]]
+                for s in slots[1:]:
+                    c, d = pp[s]
+                    if lo >= 0 and c >= 0:
+                        lo, hi = lo * c, hi * d
+                    else:
+                        t = (lo * c, lo * d, hi * c, hi * d)
+                        lo, hi = min(t), max(t)
+            if lift and e:
+                lo, hi = lo << (lift * -e), hi << (lift * -e)
+            vals.append(lo)
+            vals.append(hi)
+        if self.dot.fixed is None:   # the coefficients have no common exponent: idot on the rounded ranges
+            return self.dot(rounded(vals, self.top * e))
+        return rounded(*self.dot.exact_ints(vals, self.top * e))
+
+    def __call__(self, pw: list | tuple) -> list:
+        """The values of the polynomials from the power ranges pw: Powers.compute's list, or
+        (with powers given at construction) Powers.exact's table."""
         if not self.const:
-            return self.dot(self.ranges(pw))
+            return self.exact(pw) if type(pw) is tuple else self.dot(self.ranges(pw))
         out = [None] * self.count
         if self.dot is not None:
-            for j, v in zip(self.live, self.dot(self.ranges(pw))):
+            for j, v in zip(self.live, self.exact(pw) if type(pw) is tuple else self.dot(self.ranges(pw))):
                 out[j] = v
         for j, v in self.const.items():
             out[j] = v

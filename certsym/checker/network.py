@@ -155,19 +155,21 @@ def iv_network(N: Network, lo: list, hi: list) -> dict:
     return out
 
 
-def iv_hidden(N: Network, Wiv: dict, X: list) -> tuple:
+def iv_hidden(N: Network, Wiv: dict, X: list, Xi: tuple | None = None) -> tuple:
     """(d0, d1, h) over the leaf X and the weight box: the relu' ranges of the fixed layer's
     units (None without one) and of the hidden units, and the hidden activations h =
     relu(z1_j), z1_j = b0_j + sum_i h0_i W0_ij (h0 = relu(mb + x mW) or x). kernel: h = (ends,
     e), the ends of every relu(z1_j) as integers times 2^e, z1_j summed exactly and not rounded
     (each end of the rounded layer's interval is its rounding outward, so this interval lies
     inside it and contains the same range); or, where the exact sums are not available
-    (infinite ends, exponents spread beyond MAX_SHIFT), h = [relu(z1_j)] of the rounded layer."""
+    (infinite ends, exponents spread beyond MAX_SHIFT), h = [relu(z1_j)] of the rounded layer.
+    Xi: X's ends as integers (kernel.ends_ints(X)), if computed already."""
     d0, h0 = None, X
     if N.fixed is not None:
         z0 = Wiv["Lf"](X)
         d0, h0 = [drelu(z) for z in z0], [relu(z) for z in z0]
-    got = Wiv["L0"].exact(h0)
+    got = Wiv["L0"].exact_ints(*Xi) if Xi is not None and N.fixed is None and Wiv["L0"].fixed is not None \
+        else Wiv["L0"].exact(h0)
     if got is None:
         z1 = Wiv["L0"](h0)
         return d0, [drelu(z) for z in z1], [relu(z) for z in z1]
@@ -229,10 +231,10 @@ class Pattern:
         """iv_forward from the leaf's hidden activations h (iv_hidden's)."""
         return iv_output(self.L1, h, self.units)
 
-    def at_point(self, C: list) -> tuple:
+    def at_point(self, C: list, Ci: tuple | None = None) -> tuple:
         """iv_forward over the weight box at a point C of the leaf (the whole hidden layer,
-        then the output over the pattern's units)."""
-        return self.forward(iv_hidden(self.N, self.Wiv, C)[2])
+        then the output over the pattern's units; Ci: C's ends as integers, kernel.ends_ints)."""
+        return self.forward(iv_hidden(self.N, self.Wiv, C, Ci)[2])
 
 
 class Patterns:
