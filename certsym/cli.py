@@ -18,6 +18,7 @@ Exit codes: 0 success / ACCEPT, 1 REJECT, 2 bad input, 3 not certified.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from fractions import Fraction
@@ -450,7 +451,14 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     memory.tune_allocator()   # the covers' arrays reuse the heap (performance only)
     try:
-        return args.func(args)
+        rc = args.func(args)
+        if argv is None and args.func is cmd_check:
+            # the command line's check (certsym.checker.__main__ alike): the verdict is printed
+            # and flushed; exit without tearing down the parsed certificate
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(rc)
+        return rc
     except NotCertified as exc:
         print(f"certsym: not certified: {exc}", file=sys.stderr)
         return 3

@@ -52,6 +52,14 @@ class LeafTests:
             self.set_second = PolySet([self.second[k][i][0] for i, k in self.pairs]
                                       + [q for row in self.second for _, dF0, dF1 in row for q in (dF0, dF1)],
                                       powers=self.pc)
+            # where each term of gradient_terms is in set_second's values: the Hessian's (i, k) and
+            # the derivatives dF0_i/dx_k, dF1_i/dx_k of coordinate k
+            hess = {pair: h for h, pair in enumerate(self.pairs)}
+            base = len(self.pairs)
+            self.grad_plan = [([(hess[(min(i, k), max(i, k))], i) for i, (ddB, _, _) in enumerate(row) if ddB],
+                               [(i, base + 2 * (k * len(row) + i)) for i, (_, dF0, _) in enumerate(row) if dF0],
+                               [(i, base + 2 * (k * len(row) + i) + 1) for i, (_, _, dF1) in enumerate(row) if dF1])
+                              for k, row in enumerate(self.second)]
             # kernel: dBb_k = sum_i d2B/dx_i dx_k F1s_i + D_i dF1_i/dx_k is the same on every leaf
             # when the second derivatives of B it uses and those F1s are constants and no dF1 is
             # nonzero: then computed once, here, as every leaf would (the parts at any point)
@@ -80,25 +88,17 @@ class LeafTests:
         D, F0s, F1s = vals[0::3], vals[1::3], vals[2::3]
         return idot(ZERO, zip(D, F0s)), idot(ZERO, zip(D, F1s)), D, F0s, F1s
 
-    def gradient_terms(self, pw: list, D: list, F0s: list, F1s: list) -> list:
+    def gradient_terms(self, pw, D: list, F0s: list, F1s: list, with_dBb: bool = True) -> list:
         """Per coordinate k, the products whose sums are dA/dx_k and dBb/dx_k on the leaf:
-        d2B/dx_i dx_k (F0_i + R0_i) + D_i dF0_i/dx_k, and the same with F1."""
+        d2B/dx_i dx_k (F0_i + R0_i) + D_i dF0_i/dx_k, and the same with F1 (with_dBb False:
+        dA's alone, dBb's [])."""
         vals = self.set_second(pw)   # kernel: d2B/dx_i dx_k = d2B/dx_k dx_i, each evaluated once
-        hessian = {}
-        for (i, k), h in zip(self.pairs, vals):
-            hessian[(i, k)] = hessian[(k, i)] = h
-        out, first = [], iter(vals[len(self.pairs):])
-        for k, row in enumerate(self.second):
-            dA, dBb = [], []     # kernel: a product with an empty polynomial (exactly 0) is left out
-            for i, (ddB, dF0, dF1) in enumerate(row):
-                vF0, vF1 = next(first), next(first)
-                if ddB:
-                    dA.append((hessian[(i, k)], F0s[i]))
-                    dBb.append((hessian[(i, k)], F1s[i]))
-                if dF0:
-                    dA.append((D[i], vF0))
-                if dF1:
-                    dBb.append((D[i], vF1))
+        out = []
+        # kernel: the terms' places in vals, fixed (grad_plan); a product with an empty
+        # polynomial (exactly 0) is left out
+        for hess, dF0, dF1 in self.grad_plan:
+            dA = [(vals[h], F0s[i]) for h, i in hess] + [(D[i], vals[f]) for i, f in dF0]
+            dBb = ([(vals[h], F1s[i]) for h, i in hess] + [(D[i], vals[f]) for i, f in dF1]) if with_dBb else []
             out.append((dA, dBb))
         return out
 
@@ -108,7 +108,7 @@ class LeafTests:
         Ci = ends_ints(C)
         Ac, Bc, _, _, _ = self.affine(self.pc.table(C, Ci))
         G = []
-        for k, (dA, dBb) in enumerate(self.gradient_terms(pw, D, F0s, F1s)):
+        for k, (dA, dBb) in enumerate(self.gradient_terms(pw, D, F0s, F1s, self.dBb is None)):
             dBb_k = self.dBb[k] if self.dBb is not None else idot(ZERO, dBb)
             G.append(idot(ZERO, dA + [(dBb_k, U), (Bb, pattern.J[k])]))
         return mean_value_form(idot(Ac, [(Bc, pattern.at_point(C, Ci))]), G, X, C)[0]
@@ -194,37 +194,47 @@ def parse_cover(v, bbox, n: int, n_lie: int, target: str, what: str) -> list:
     stack, leaves = [tuple((a, b) + span_interval(a, b) for a, b in root)], []
     ok_reasons = {"B>0", "B<0", "cond" if target == "state-wise" else "tube"}
     points, reasons = {}, set()   # kernel: each distinct split string and reason read once
+    pop, push, leaf = stack.pop, stack.append, leaves.append
     for k, node in enumerate(nodes):
-        w = lambda: f"{what}.nodes[{k}]"  # noqa: E731
         if not stack:
-            raise Malformed(f"{w()}: the tree is already complete ({len(nodes) - k} nodes too many)")
-        box = stack.pop()
-        if not isinstance(node, list) or not node or node[0] not in ("s", "l"):
-            raise Malformed(f"{w()}: expected [\"s\", dim, \"at\"] or [\"l\", reason], got {node!r:.80}")
-        if node[0] == "s":
-            _, d, at = lst(node, w(), 3) if len(node) != 3 else node
+            raise Malformed(f"{what}.nodes[{k}]: the tree is already complete ({len(nodes) - k} nodes too many)")
+        box = pop()
+        if type(node) is not list or len(node) != 3 and len(node) != 2:
+            if not isinstance(node, list) or not node or node[0] not in ("s", "l"):
+                raise Malformed(f"{what}.nodes[{k}]: expected [\"s\", dim, \"at\"] or [\"l\", reason], got {node!r:.80}")
+            lst(node, f"{what}.nodes[{k}]", 3 if node[0] == "s" else 2)
+        kind = node[0]
+        if kind == "s":
+            if len(node) != 3:
+                lst(node, f"{what}.nodes[{k}]", 3)
+            _, d, at = node
             if type(d) is not int or not 0 <= d < n:
-                integer(d, f"{w()} dimension", 0, n - 1)
-            if type(at) is not str or at not in points:
-                q = rat(at, f"{w()} split point")
-                points[at] = (q, rat_interval(q))
-            at, ia = points[at]
+                integer(d, f"{what}.nodes[{k}] dimension", 0, n - 1)
+            got = points.get(at) if type(at) is str else None
+            if got is None:
+                q = rat(at, f"{what}.nodes[{k}] split point")
+                got = points[at] = (q, rat_interval(q))
+            at, ia = got
             a, b, ra, rb = box[d]
             if not a < at < b:
-                raise Malformed(f"{w()}: split point {at} not inside ({a}, {b}) in coordinate {d}")
-            stack.append(box[:d] + ((at, b, ia[0], rb),) + box[d + 1:])  # right, taken second
-            stack.append(box[:d] + ((a, at, ra, ia[1]),) + box[d + 1:])
-        else:
-            _, reason = lst(node, w(), 2) if len(node) != 2 else node
+                raise Malformed(f"{what}.nodes[{k}]: split point {at} not inside ({a}, {b}) in coordinate {d}")
+            push(box[:d] + ((at, b, ia[0], rb),) + box[d + 1:])  # right, taken second
+            push(box[:d] + ((a, at, ra, ia[1]),) + box[d + 1:])
+        elif kind == "l":
+            if len(node) != 2:
+                lst(node, f"{what}.nodes[{k}]", 2)
+            reason = node[1]
             if type(reason) is not str or reason not in reasons:
                 if not isinstance(reason, str) or not REASON.fullmatch(reason):
-                    raise Malformed(f"{w()}: unknown reason {reason!r:.80}")
+                    raise Malformed(f"{what}.nodes[{k}]: unknown reason {reason!r:.80}")
                 if reason.startswith("out:") and int(reason[4:]) >= n_lie:
-                    raise Malformed(f"{w()}: {reason}: the Lie region has {n_lie} inequalities")
+                    raise Malformed(f"{what}.nodes[{k}]: {reason}: the Lie region has {n_lie} inequalities")
                 if not reason.startswith("out:") and reason not in ok_reasons:
-                    raise Malformed(f"{w()}: reason {reason!r} is not allowed with target {target!r}")
+                    raise Malformed(f"{what}.nodes[{k}]: reason {reason!r} is not allowed with target {target!r}")
                 reasons.add(reason)
-            leaves.append((box, reason))
+            leaf((box, reason))
+        else:
+            raise Malformed(f"{what}.nodes[{k}]: expected [\"s\", dim, \"at\"] or [\"l\", reason], got {node!r:.80}")
     if stack:
         raise Malformed(f"{what}.nodes: the tree is incomplete ({len(stack)} subtrees missing)")
     return leaves
@@ -278,8 +288,10 @@ def cover_chunks(P: Problem, N: Network, tests: LeafTests, b: int, box: dict, lo
     leaves = parse_cover(box["cover"], P.bbox, P.S.n, len(P.lie[0]), tests.target, f"weights.boxes[{b}].cover")
     Wiv = iv_network(N, lo, hi)
     # kernel: the cheap reasons (one polynomial) first, then those with the network
-    order = sorted(range(len(leaves)), key=lambda k: leaves[k][1] in ("cond", "tube"))
-    items = [(k, leaves[k][1], [(c[2], c[3]) for c in leaves[k][0]]) for k in order]
+    net = [k for k, (_, reason) in enumerate(leaves) if reason in ("cond", "tube")]
+    items = [(k, reason, [(c[2], c[3]) for c in X]) for k, (X, reason) in enumerate(leaves)
+             if reason not in ("cond", "tube")]
+    items += [(k, leaves[k][1], [(c[2], c[3]) for c in leaves[k][0]]) for k in net]
     return leaves, [(i, Wiv, items[i:i + CHUNK]) for i in range(0, len(items), CHUNK)]
 
 

@@ -115,12 +115,13 @@ def _ints(ends: list, floor_exp: int | None = None):
 
 def _digits(V: int, m: int, k: int) -> list:
     """The m signed digits d_j of V = sum_j (d_j + 2^(k-1)) 2^(k j), 0 <= d_j + 2^(k-1) < 2^k,
-    k a multiple of 64: V's bytes read as unsigned 64-bit little-endian words, k/64 per digit."""
+    k a multiple of 64: V's bytes read as unsigned little-endian integers of k/8 bytes each."""
     t, half = k // 64, 1 << (k - 1)
-    words = struct.unpack(f"<{m * t}Q", V.to_bytes(m * k // 8, "little"))
+    raw = V.to_bytes(m * k // 8, "little")
     if t == 1:
-        return [w - half for w in words]
-    return [sum(words[j * t + s] << (64 * s) for s in range(t)) - half for j in range(m)]
+        return [w - half for w in struct.unpack(f"<{m}Q", raw)]
+    size = 8 * t      # bytes per digit: each read as one little-endian integer
+    return [int.from_bytes(raw[j:j + size], "little") - half for j in range(0, m * size, size)]
 
 
 def rounded(ends: list, e: int) -> list:
