@@ -157,3 +157,23 @@ def test_bench_counts_below_one_are_refused_before_any_work(argv):
     r = cli(*argv)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-1000:]
     assert "expected" in r.stderr.strip().splitlines()[-1]
+
+
+def test_scaling_reports_the_single_core_rate_of_chesi_4d():
+    """bench --scaling's single-core row: the leaves it counts are the leaves the checker
+    reads from chesi_4d's cover, and the table gives their rate at the median time."""
+    from certsym.checker import cover, problem
+    from certsym.tools import scaling
+    cert = json.loads((Path(__file__).parents[1] / "certificates" / scaling.SINGLE_CORE).read_text())
+    prob, w = problem.build(cert), cert["weights"]
+    parsed = sum(len(cover.parse_cover(box["cover"], prob.bbox, prob.S.n, len(prob.lie[0]), w["target"], "cover"))
+                 for box in w["boxes"])
+    assert scaling.cover_leaves(cert) == parsed > 40000
+    result = {"certificate": "x.json", "rounds": 3,
+              "rows": [{"setting": "1 worker", "leaves": 5, "check_s": 1.0, "check_speedup": 1.0, "leaves_per_s": 5,
+                        "cover_s": 1, "cover_speedup": 1, "union_s": 1, "union_speedup": 1, "union_kept": 0,
+                        "cluster_start_s": 0}],
+              "single_core": {"certificate": scaling.SINGLE_CORE, "leaves": parsed, "check_s_runs": [9.0, 8.0, 12.0],
+                              "check_s": 9.0, "leaves_per_s": round(parsed / 9.0)}}
+    line = scaling.table(result).strip().splitlines()[-1]
+    assert f"**{round(parsed / 9.0):,} leaves/s**" in line and "9.0 s" in line

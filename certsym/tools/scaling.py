@@ -2,7 +2,8 @@
 certificate and of the cover stages of `generate` (phase 2 again on the certificate's
 barrier: the radius bisection and the shaped boxes, as generate runs it; the covers of the
 certificate's weight boxes built again; and the weight-space union search around its first
-box) on 1 and 2 workers (and on a --scheduler cluster when given); leaves per second; a table in
+box) on 1 and 2 workers (and on a --scheduler cluster when given); leaves per second; the
+one-worker check of SINGLE_CORE (chesi_4d) when --out has it, its leaves per second; a table in
 RESULTS/scaling.md and .json, and in the README between its scaling markers."""
 
 from __future__ import annotations
@@ -125,6 +126,12 @@ def _stages_main(argv: list) -> None:
 
 
 REPEAT = 3   # rounds; the settings alternate within a round and each figure is the median
+SINGLE_CORE = "chesi_4d.json"   # the certificate whose one-worker check rate issue 11 names (leaves/s)
+
+
+def cover_leaves(cert: dict) -> int:
+    """The cover leaves of a certificate (its "l" nodes)."""
+    return sum(1 for box in cert["weights"]["boxes"] for node in box["cover"]["nodes"] if node[0] == "l")
 
 
 def run(layout, scheduler: str | None = None, log=print, repeat: int = REPEAT) -> dict:
@@ -135,7 +142,12 @@ def run(layout, scheduler: str | None = None, log=print, repeat: int = REPEAT) -
     name = cert["barrier"]["system"]["name"]
     settings = [(1, None), (2, None)] + ([(1, scheduler)] if scheduler else [])
     runs = {k: [] for k in range(len(settings))}
+    single = layout.out / SINGLE_CORE
+    single_runs = []
     for round_ in range(repeat):
+        if single.is_file():
+            log(f"scaling: {single.name}, 1 worker, round {round_ + 1} of {repeat}: check (the single-core rate)")
+            single_runs.append(round(time_check(single, 1)[0], 2))
         for k, (workers, sched) in enumerate(settings):
             label = _label(workers, sched)
             log(f"scaling: {name}, {label}, round {round_ + 1} of {repeat}: check, then the cover stage")
@@ -163,6 +175,11 @@ def run(layout, scheduler: str | None = None, log=print, repeat: int = REPEAT) -
         r["union_speedup"] = round(base["union_s"] / r["union_s"], 2)
         r["phase2_speedup"] = round(base["phase2_s"] / r["phase2_s"], 2)
     result = {"certificate": cert_path.name, "system": name, "rounds": repeat, "rows": rows}
+    if single_runs:
+        leaves = cover_leaves(json.loads(single.read_text()))
+        result["single_core"] = {"certificate": single.name, "leaves": leaves, "check_s_runs": single_runs,
+                                 "check_s": statistics.median(single_runs),
+                                 "leaves_per_s": round(leaves / statistics.median(single_runs))}
     write(result, layout)
     return result
 
@@ -183,6 +200,11 @@ def table(result: dict) -> str:
         lines.append(f"| {r['setting']} | {r['check_s']} | {r['check_speedup']}x | {r['leaves_per_s']:,} | {phase2} | "
                      f"{r['cover_s']} | {r['cover_speedup']}x | {r['union_s']} | {r['union_speedup']}x | "
                      f"{r['union_kept']} | {r['cluster_start_s']} |")
+    one = result.get("single_core")
+    if one is not None:
+        lines += ["", f"Single core: `python -m certsym.checker {one['certificate']} --workers 1` ({one['leaves']} "
+                      f"leaves, start-up included) {one['check_s']} s, the median of {one['check_s_runs']} (one per "
+                      f"round, before the round's other runs): **{one['leaves_per_s']:,} leaves/s**."]
     return "\n".join(lines) + "\n"
 
 
