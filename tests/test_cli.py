@@ -168,7 +168,7 @@ def test_scaling_reports_the_single_core_rate_of_chesi_4d():
     prob, w = problem.build(cert), cert["weights"]
     parsed = sum(len(cover.parse_cover(box["cover"], prob.bbox, prob.S.n, len(prob.lie[0]), w["target"], "cover"))
                  for box in w["boxes"])
-    assert scaling.cover_leaves(cert) == parsed > 40000
+    assert scaling.count_leaves(w["boxes"]) == parsed > 40000
     result = {"certificate": "x.json", "rounds": 3,
               "rows": [{"setting": "1 worker", "leaves": 5, "check_s": 1.0, "check_speedup": 1.0, "leaves_per_s": 5,
                         "cover_s": 1, "cover_speedup": 1, "union_s": 1, "union_speedup": 1, "union_kept": 0,

@@ -17,6 +17,7 @@ from fractions import Fraction
 from pathlib import Path
 
 from certsym import executor
+from certsym.checker.cover import count_leaves
 from certsym.errors import CertsymError
 from certsym.io import certificate
 from certsym.io.controller import BNN
@@ -129,11 +130,6 @@ REPEAT = 3   # rounds; the settings alternate within a round and each figure is 
 SINGLE_CORE = "chesi_4d.json"   # the certificate whose one-worker check rate issue 11 names (leaves/s)
 
 
-def cover_leaves(cert: dict) -> int:
-    """The cover leaves of a certificate (its "l" nodes)."""
-    return sum(1 for box in cert["weights"]["boxes"] for node in box["cover"]["nodes"] if node[0] == "l")
-
-
 def run(layout, scheduler: str | None = None, log=print, repeat: int = REPEAT) -> dict:
     """Each setting timed `repeat` times, the settings interleaved round by round (this
     machine's cores are shared: the same check ran 12-22 s within minutes), medians kept."""
@@ -176,7 +172,7 @@ def run(layout, scheduler: str | None = None, log=print, repeat: int = REPEAT) -
         r["phase2_speedup"] = round(base["phase2_s"] / r["phase2_s"], 2)
     result = {"certificate": cert_path.name, "system": name, "rounds": repeat, "rows": rows}
     if single_runs:
-        leaves = cover_leaves(json.loads(single.read_text()))
+        leaves = count_leaves(json.loads(single.read_text())["weights"]["boxes"])   # the checker's count
         result["single_core"] = {"certificate": single.name, "leaves": leaves, "check_s_runs": single_runs,
                                  "check_s": statistics.median(single_runs),
                                  "leaves_per_s": round(leaves / statistics.median(single_runs))}
